@@ -1,0 +1,1 @@
+//! Gaussian splats in the standard 2DGS PLY layout (to come).
