@@ -87,7 +87,10 @@ pub fn read_float_rows(path: &Path) -> Result<Vec<Vec<f64>>, IoError> {
             continue;
         }
         let mut row = Vec::new();
-        for tok in line.split(|c: char| c.is_whitespace() || c == ',').filter(|t| !t.is_empty()) {
+        for tok in line
+            .split(|c: char| c.is_whitespace() || c == ',')
+            .filter(|t| !t.is_empty())
+        {
             let v: f64 = tok.parse().map_err(|_| {
                 IoError::malformed(path, format!("line {}: `{tok}` is not a number", ln + 1))
             })?;

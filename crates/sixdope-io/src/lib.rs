@@ -4,6 +4,7 @@
 
 pub mod error;
 pub mod gaussian_ply;
+pub mod image_io;
 pub mod mesh;
 pub mod pose;
 pub mod sequence;

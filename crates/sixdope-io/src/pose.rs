@@ -118,7 +118,12 @@ mod tests {
         let e = read_pose(&bad).expect_err("short row").to_string();
         assert!(e.contains("bad.txt") && e.contains("row 1"), "{e}");
         std::fs::write(&bad, "1 0 0 x\n").expect("write");
-        assert!(read_pose(&bad).expect_err("nan").to_string().contains("not a number"));
+        assert!(
+            read_pose(&bad)
+                .expect_err("nan")
+                .to_string()
+                .contains("not a number")
+        );
         let e = read_pose(&dir.path().join("nope.txt")).expect_err("missing");
         assert!(e.to_string().contains("does not exist"), "{e}");
     }
