@@ -1,11 +1,25 @@
-//! RGB-D sequences: a [`Sequence`] knows its length, camera and frame stems, and decodes frames
-//! lazily, one at a time, so a 10 000-frame video costs no more memory than one frame.
+//! RGB-D sequences: a [`Sequence`] knows its length, camera, frame stems and ground-truth poses,
+//! and decodes frames lazily, one at a time, so a 10 000-frame video costs no more memory than one
+//! frame. [`open_sequence`] detects the layout of a folder (or takes [`OpenOptions::format`]):
+//!
+//! - [`Format::Bop`] when `scene_camera.json` is present;
+//! - [`Format::Ho3d`] when `meta/` is present;
+//! - [`Format::Ycbv`] when `annotated_poses/` holds sub-folders (one per object);
+//! - [`Format::Ycbineoat`] when `rgb/` and `depth/` are present.
+//!
+//! The rules of each reader (which frames are kept, how masks and poses attach, which errors) are
+//! in the docs of its module: [`ycbineoat`], [`ho3d`], [`bop`].
 
 use std::path::{Path, PathBuf};
 
 use sixdope_geom::{Image, ObjectInCamera, PinholeCamera};
 
 use crate::IoError;
+
+pub mod files;
+pub mod ycbineoat;
+
+pub use files::{DepthEncoding, FileSequence, FrameFiles};
 
 /// One decoded RGB-D frame.
 #[derive(Debug, Clone)]
@@ -42,6 +56,12 @@ pub trait Sequence: Send {
     fn camera(&self) -> PinholeCamera;
     /// Decodes frame `i`. Errors name the file that failed; callers may skip the frame and go on.
     fn frame(&self, i: usize) -> Result<Frame, IoError>;
+    /// Ground-truth object-in-camera pose of frame `i` without decoding its images (`None` when
+    /// unknown or past the end). The default decodes nothing and knows nothing.
+    fn gt_pose(&self, i: usize) -> Option<ObjectInCamera> {
+        let _ = i;
+        None
+    }
 }
 
 /// Dataset layouts that [`open_sequence`] understands.
@@ -85,6 +105,27 @@ pub struct OpenOptions {
     pub poses_dir: Option<PathBuf>,
 }
 
+impl Format {
+    /// Detects the layout of a sequence folder from the files it holds.
+    pub fn detect(path: &Path) -> Result<Format, IoError> {
+        if path.join("scene_camera.json").is_file() {
+            Ok(Format::Bop)
+        } else if path.join("meta").is_dir() {
+            Ok(Format::Ho3d)
+        } else if ycbineoat::is_ycbv(path) {
+            Ok(Format::Ycbv)
+        } else if path.join("rgb").is_dir() && path.join("depth").is_dir() {
+            Ok(Format::Ycbineoat)
+        } else {
+            Err(IoError::Invalid(format!(
+                "{}: cannot tell the dataset layout (expected rgb/ and depth/ for YCBInEOAT or \
+                 YCB-V, meta/ for HO3D, scene_camera.json for BOP); pass --format",
+                path.display()
+            )))
+        }
+    }
+}
+
 /// Opens a sequence folder, detecting its layout unless `opts.format` says it.
 pub fn open_sequence(path: &Path, opts: &OpenOptions) -> Result<Box<dyn Sequence>, IoError> {
     if !path.is_dir() {
@@ -93,9 +134,19 @@ pub fn open_sequence(path: &Path, opts: &OpenOptions) -> Result<Box<dyn Sequence
             hint: " (expected a sequence folder)".into(),
         });
     }
-    let _ = opts;
-    Err(IoError::Invalid(format!(
-        "{}: no sequence reader is implemented yet",
-        path.display()
-    )))
+    let format = match opts.format {
+        Some(f) => f,
+        None => Format::detect(path)?,
+    };
+    let seq = match format {
+        Format::Ycbineoat => ycbineoat::open_ycbineoat(path, opts)?,
+        Format::Ycbv => ycbineoat::open_ycbv(path, opts)?,
+        Format::Ho3d | Format::Bop => {
+            return Err(IoError::Invalid(format!(
+                "{}: the {format:?} reader is not implemented yet",
+                path.display()
+            )));
+        }
+    };
+    Ok(Box::new(seq))
 }
