@@ -1,1 +1,74 @@
-//! placeholder
+//! Differentiable 2D Gaussian Splatting (2DGS, Huang et al. 2024) for sixdope: a surfel model
+//! stored as structure of arrays, a tile-based CPU rasterizer whose backward pass reaches every
+//! splat parameter **and** the camera pose (a left twist on `T_cam_world`), an Adam optimizer
+//! with per-parameter learning rates, and the density-control primitives of the object field
+//! (clone/split by positional gradient, opacity-percentile pruning, scale and count caps).
+//!
+//! The crate is pure computation: no file IO and no threads of its own (rayon's pool is used for
+//! the per-tile work). Gaussian PLY files are read and written by `sixdope-io`.
+//!
+//! # Forward model (per pixel)
+//! For the view intrinsics `K` (see [`RenderCamera`]) and a splat with centre `mu`, unit
+//! quaternion `q`, scales `s_u, s_v`: `R_c = R_cw R(q)`, `mu_c = R_cw mu + t_cw`,
+//! `M = K [R_c e_u s_u, R_c e_v s_v, mu_c]`. At pixel `(x, y)` the renderer samples
+//! `p = (x + 0.5, y + 0.5)`, `h_u = -M_row0 + p_x M_row2`, `h_v = -M_row1 + p_y M_row2`,
+//! `(u, v) = (h_u x h_v).xy / (h_u x h_v).z`, `G = exp(-min(u^2 + v^2, 2 |p - pi(mu_c)|^2) / 2)`,
+//! `alpha = min(0.99, o G)` (skipped below 1/255), composited front to back by centre depth,
+//! stopping before the splat that would take the transmittance below `1e-4`.
+//!
+//! # Pixel convention
+//! sixdope's cameras are OpenCV (the centre of pixel `(u, v)` is at continuous `(u, v)`), while
+//! the 2DGS formula samples at `x + 0.5`. [`RenderCamera`] takes OpenCV intrinsics and handles
+//! this **inside**: the matrix used in the formula is that of
+//! [`PinholeCamera::with_half_pixel_centres`](sixdope_geom::PinholeCamera::with_half_pixel_centres)
+//! of the view, so the sample of pixel `(x, y)` lies exactly on its OpenCV centre. Callers never
+//! shift intrinsics themselves.
+//!
+//! # Precision
+//! Everything is `f64`. The camera gradient is a sum over every pixel-splat pair (millions of
+//! terms) and the tests compare it with central finite differences; `f32` accumulation made those
+//! checks noisy, and on the baseline x86-64 target (SSE2, no `-C target-cpu`) `f32` gains only
+//! two SIMD lanes in a loop that is dominated by branches and `exp`. See `benches/` for figures.
+
+pub mod adam;
+pub mod backend;
+pub mod camera;
+pub mod density;
+pub mod model;
+mod project;
+mod raster;
+
+pub use adam::{Adam, AdamConfig, LearningRates, SplatAdam};
+pub use backend::{Backend, CpuBackend, CpuSaved, Gradients, OutputGrads, RenderOutput, Rendered};
+pub use camera::{RenderCamera, Roi};
+pub use model::{SplatGrads, SplatModel};
+
+/// Tile edge in pixels (tiles are `TILE x TILE`).
+pub const TILE: usize = 16;
+/// Splats whose centre is closer than this to the camera plane (metres, `mu_c.z`) are culled.
+pub const NEAR_PLANE: f64 = 0.01;
+/// Largest per-splat alpha.
+pub const MAX_ALPHA: f64 = 0.99;
+/// Splat-pixel pairs with alpha below this are skipped.
+pub const MIN_ALPHA: f64 = 1.0 / 255.0;
+/// Compositing stops before the splat that would take the transmittance below this.
+pub const MIN_TRANSMITTANCE: f64 = 1e-4;
+/// Degree-0 spherical-harmonic constant: colour = `max(0, 0.5 + SH_C0 * f_dc)`.
+pub const SH_C0: f64 = 0.282_094_79;
+
+/// Errors of the rasterizer and its helpers: always bad input, never an internal failure.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum SplatError {
+    /// The model's arrays disagree in length or hold non-finite / degenerate values.
+    #[error("invalid splat model: {0}")]
+    BadModel(String),
+    /// The camera (pose, intrinsics or region of interest) cannot be used.
+    #[error("invalid camera: {0}")]
+    BadCamera(String),
+    /// Per-pixel gradients whose size does not match the render, or non-finite values.
+    #[error("invalid output gradients: {0}")]
+    BadGradients(String),
+    /// A parameter of an optimizer or density-control call is out of range.
+    #[error("invalid parameter: {0}")]
+    BadParameter(String),
+}

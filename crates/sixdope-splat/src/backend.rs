@@ -1,0 +1,327 @@
+//! The boundary between callers and rasterizer implementations: the [`Backend`] trait (forward
+//! and backward), its inputs and outputs, and the CPU implementation [`CpuBackend`]. A GPU
+//! backend implements the same trait with its own saved state and slots in without touching
+//! callers.
+
+use sixdope_geom::{Image, Vec6};
+
+use crate::SplatError;
+use crate::camera::RenderCamera;
+use crate::model::{SplatGrads, SplatModel};
+use crate::project::{self, ParamGrad, Projected};
+use crate::raster::{self, PixelGrad, PixelOut, Tiles};
+
+/// Per-pixel outputs of a render, each `width x height` of [`RenderCamera::view`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct RenderOutput {
+    /// Alpha-blended RGB colour (premultiplied: no background is added), `[0, 1]` units.
+    pub color: Image<[f64; 3]>,
+    /// Accumulated opacity `1 - T` in `[0, 1]`.
+    pub alpha: Image<f64>,
+    /// Alpha-blended, unnormalised depth (metres) of the ray-splat intersections; divide by
+    /// `alpha` for an expected depth.
+    pub depth: Image<f64>,
+    /// Alpha-blended camera-frame normal (each splat's normal faces the camera), unnormalised.
+    pub normal: Image<[f64; 3]>,
+    /// Depth (metres) of the splat that takes the accumulated opacity past 0.5 (the last one
+    /// composited while the transmittance was above 0.5); 0 where no splat contributes.
+    pub median_depth: Image<f64>,
+    /// 2DGS depth distortion `sum_i sum_{j<i} 2 w_i w_j (z_i - z_j)` over the composited splats
+    /// (`= sum_{i,j} w_i w_j |z_i - z_j|` when the intersection depths increase), metres.
+    pub distortion: Image<f64>,
+}
+
+/// Upstream gradients `dL/d(output)` for every output of a render (same sizes). Outputs a loss
+/// does not use stay zero.
+#[derive(Debug, Clone, PartialEq)]
+pub struct OutputGrads {
+    /// `dL/d colour`.
+    pub color: Image<[f64; 3]>,
+    /// `dL/d alpha`.
+    pub alpha: Image<f64>,
+    /// `dL/d depth`.
+    pub depth: Image<f64>,
+    /// `dL/d normal`.
+    pub normal: Image<[f64; 3]>,
+    /// `dL/d median depth`.
+    pub median_depth: Image<f64>,
+    /// `dL/d distortion`.
+    pub distortion: Image<f64>,
+}
+
+impl OutputGrads {
+    /// All-zero gradients for a `width x height` render.
+    pub fn zeros(width: usize, height: usize) -> Self {
+        Self {
+            color: Image::filled(width, height, [0.0; 3]),
+            alpha: Image::filled(width, height, 0.0),
+            depth: Image::filled(width, height, 0.0),
+            normal: Image::filled(width, height, [0.0; 3]),
+            median_depth: Image::filled(width, height, 0.0),
+            distortion: Image::filled(width, height, 0.0),
+        }
+    }
+
+    fn check(&self, width: usize, height: usize) -> Result<(), SplatError> {
+        let sizes = [
+            ("color", self.color.size()),
+            ("alpha", self.alpha.size()),
+            ("depth", self.depth.size()),
+            ("normal", self.normal.size()),
+            ("median_depth", self.median_depth.size()),
+            ("distortion", self.distortion.size()),
+        ];
+        for (name, s) in sizes {
+            if s != (width, height) {
+                return Err(SplatError::BadGradients(format!(
+                    "{name} is {}x{} but the render is {width}x{height}",
+                    s.0, s.1
+                )));
+            }
+        }
+        let fin3 = |im: &Image<[f64; 3]>| im.as_slice().iter().flatten().all(|v| v.is_finite());
+        let fin = |im: &Image<f64>| im.as_slice().iter().all(|v| v.is_finite());
+        let ok = [
+            ("color", fin3(&self.color)),
+            ("alpha", fin(&self.alpha)),
+            ("depth", fin(&self.depth)),
+            ("normal", fin3(&self.normal)),
+            ("median_depth", fin(&self.median_depth)),
+            ("distortion", fin(&self.distortion)),
+        ];
+        for (name, good) in ok {
+            if !good {
+                return Err(SplatError::BadGradients(format!(
+                    "{name} holds non-finite values"
+                )));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Gradients of a loss with respect to the splats and to the camera pose.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Gradients {
+    /// Per-splat parameter gradients.
+    pub splats: SplatGrads,
+    /// `dL/d xi` for the left twist `T' = exp(xi) T_cam_world`, `xi = [rho; phi]` in the camera
+    /// frame (per metre, per radian).
+    pub camera: Vec6,
+}
+
+/// A forward result plus the backend's saved state for the backward pass.
+#[derive(Debug, Clone)]
+pub struct Rendered<S> {
+    /// The images.
+    pub output: RenderOutput,
+    /// Whatever the backend needs to differentiate this render.
+    pub saved: S,
+}
+
+/// A differentiable 2DGS rasterizer.
+pub trait Backend {
+    /// State kept from forward to backward.
+    type Saved: Send + Sync;
+
+    /// Renders `model` from `camera` (validates both).
+    fn forward(
+        &self,
+        model: &SplatModel,
+        camera: &RenderCamera,
+    ) -> Result<Rendered<Self::Saved>, SplatError>;
+
+    /// Gradients of a loss given its per-pixel gradients `grads`, for the `model` and `camera`
+    /// that produced `rendered` (the caller must pass the same ones).
+    fn backward(
+        &self,
+        model: &SplatModel,
+        camera: &RenderCamera,
+        rendered: &Rendered<Self::Saved>,
+        grads: &OutputGrads,
+    ) -> Result<Gradients, SplatError>;
+}
+
+/// The CPU backend: 16x16 tiles, rayon over tiles, `f64` throughout, deterministic.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct CpuBackend;
+
+/// Saved state of [`CpuBackend`]: projected splats, tile lists and per-pixel bookkeeping.
+#[derive(Debug, Clone)]
+pub struct CpuSaved {
+    proj: Vec<Projected>,
+    tiles: Tiles,
+    /// Per pixel (row-major over the view): list entries visited and the median splat.
+    count: Vec<u32>,
+    median_idx: Vec<u32>,
+    n_splats: usize,
+}
+
+impl CpuSaved {
+    /// Number of splats that survived culling.
+    pub fn visible(&self) -> usize {
+        self.proj.len()
+    }
+
+    /// Total number of splat-tile pairs (the size of the tile lists).
+    pub fn intersections(&self) -> usize {
+        self.tiles.entries.len()
+    }
+}
+
+impl Backend for CpuBackend {
+    type Saved = CpuSaved;
+
+    fn forward(
+        &self,
+        model: &SplatModel,
+        camera: &RenderCamera,
+    ) -> Result<Rendered<CpuSaved>, SplatError> {
+        model.validate()?;
+        let view = camera.view();
+        let (w, h) = (view.width, view.height);
+        let k = camera.render_matrix();
+        let pose = camera.t_cam_world();
+        let mut proj: Vec<Projected> =
+            project::project_all(model, &k, &pose.rotation, &pose.translation, w, h)
+                .into_iter()
+                .flatten()
+                .collect();
+        proj.sort_by(|a, b| a.depth.total_cmp(&b.depth).then(a.idx.cmp(&b.idx)));
+        let tiles = Tiles::build(&proj, w, h);
+        let per_tile = raster::forward(&proj, &tiles);
+        let mut color = Image::filled(w, h, [0.0; 3]);
+        let mut alpha = Image::filled(w, h, 0.0);
+        let mut depth = Image::filled(w, h, 0.0);
+        let mut normal = Image::filled(w, h, [0.0; 3]);
+        let mut median_depth = Image::filled(w, h, 0.0);
+        let mut distortion = Image::filled(w, h, 0.0);
+        let mut count = vec![0u32; w * h];
+        let mut median_idx = vec![u32::MAX; w * h];
+        for (t, px) in per_tile.iter().enumerate() {
+            let (x0, y0) = (
+                (t % tiles.tiles_x) * crate::TILE,
+                (t / tiles.tiles_x) * crate::TILE,
+            );
+            let tw = (x0 + crate::TILE).min(w) - x0;
+            for (i, p) in px.iter().enumerate() {
+                let (x, y) = (x0 + i % tw, y0 + i / tw);
+                color[(x, y)] = p.color;
+                alpha[(x, y)] = p.alpha;
+                depth[(x, y)] = p.depth;
+                normal[(x, y)] = p.normal;
+                median_depth[(x, y)] = p.median;
+                distortion[(x, y)] = p.dist;
+                count[y * w + x] = p.count;
+                median_idx[y * w + x] = p.median_idx;
+            }
+        }
+        Ok(Rendered {
+            output: RenderOutput {
+                color,
+                alpha,
+                depth,
+                normal,
+                median_depth,
+                distortion,
+            },
+            saved: CpuSaved {
+                proj,
+                tiles,
+                count,
+                median_idx,
+                n_splats: model.len(),
+            },
+        })
+    }
+
+    fn backward(
+        &self,
+        model: &SplatModel,
+        camera: &RenderCamera,
+        rendered: &Rendered<CpuSaved>,
+        grads: &OutputGrads,
+    ) -> Result<Gradients, SplatError> {
+        let s = &rendered.saved;
+        let out = &rendered.output;
+        let view = camera.view();
+        let (w, h) = (view.width, view.height);
+        if out.color.size() != (w, h) || s.count.len() != w * h {
+            return Err(SplatError::BadGradients(
+                "the render does not belong to this camera".into(),
+            ));
+        }
+        if s.n_splats != model.len() {
+            return Err(SplatError::BadModel(format!(
+                "the render was made from {} splats, the model has {}",
+                s.n_splats,
+                model.len()
+            )));
+        }
+        grads.check(w, h)?;
+        let tiles = &s.tiles;
+        let pix = |x: usize, y: usize| {
+            let i = y * w + x;
+            let po = PixelOut {
+                color: out.color[(x, y)],
+                alpha: out.alpha[(x, y)],
+                depth: out.depth[(x, y)],
+                normal: out.normal[(x, y)],
+                median: out.median_depth[(x, y)],
+                dist: out.distortion[(x, y)],
+                count: s.count[i],
+                median_idx: s.median_idx[i],
+            };
+            let pg = PixelGrad {
+                color: grads.color[(x, y)],
+                alpha: grads.alpha[(x, y)],
+                depth: grads.depth[(x, y)],
+                normal: grads.normal[(x, y)],
+                median: grads.median_depth[(x, y)],
+                dist: grads.distortion[(x, y)],
+            };
+            (po, pg)
+        };
+        let per_tile = raster::backward(&s.proj, tiles, pix);
+        let per_proj = raster::reduce(tiles, &per_tile, s.proj.len());
+        let k = camera.render_matrix();
+        let pose = camera.t_cam_world();
+        use rayon::prelude::*;
+        let results: Vec<(ParamGrad, [f64; 6])> = s
+            .proj
+            .par_iter()
+            .zip(per_proj.par_iter())
+            .map(|(p, g)| {
+                let mut pg = ParamGrad::default();
+                let cam = project::backward_one(
+                    model,
+                    p.idx as usize,
+                    g,
+                    &k,
+                    &pose.rotation,
+                    &pose.translation,
+                    &mut pg,
+                );
+                (pg, cam)
+            })
+            .collect();
+        let mut sg = SplatGrads::zeros(model.len());
+        let mut cam = Vec6::zeros();
+        for (p, (pg, c)) in s.proj.iter().zip(&results) {
+            let i = p.idx as usize;
+            sg.means[i] = pg.means;
+            sg.quats[i] = pg.quats;
+            sg.log_scales[i] = pg.log_scales;
+            sg.opacity_logits[i] = pg.opacity_logit;
+            sg.f_dc[i] = pg.f_dc;
+            sg.mean2d_norm[i] = pg.mean2d_norm;
+            for k in 0..6 {
+                cam[k] += c[k];
+            }
+        }
+        Ok(Gradients {
+            splats: sg,
+            camera: cam,
+        })
+    }
+}
