@@ -1,0 +1,369 @@
+//! Texture features on the object: the mask's bounding box (padded) is cropped, converted to grey,
+//! optionally shrunk, and SIFT keypoints (rotation-invariant, from `kornia-imgproc`) are detected
+//! and described on it. Keypoints inside the mask with a clean depth reading are lifted to 3D
+//! camera-frame points with a surface normal. Matching is mutual nearest neighbour plus Lowe's
+//! ratio test.
+
+use kornia_imgproc::features::{
+    DESCR_LEN, FirstOctave, SiftConfig, SiftWorkspace, sift_detect_and_compute,
+    sift_match_descriptors,
+};
+use sixdope_geom::{Image, PinholeCamera, Vec3, cloud::valid_depth};
+
+/// Feature detection settings.
+#[derive(Debug, Clone, Copy)]
+pub struct FeatureConfig {
+    /// Most keypoints kept per frame (strongest first).
+    pub max_features: usize,
+    /// Padding around the mask's bounding box, pixels.
+    pub crop_pad: usize,
+    /// Crops whose longer side exceeds this (pixels) are shrunk by an integer factor first.
+    pub max_crop_side: usize,
+    /// SIFT contrast threshold (OpenCV's default 0.04; lower finds more on weak texture).
+    pub contrast_threshold: f64,
+    /// Largest depth spread in the 5x5 neighbourhood of a keypoint, metres (rejects depth edges).
+    pub max_depth_spread: f32,
+    /// Pixel step used to estimate a keypoint's normal from depth.
+    pub normal_step: usize,
+}
+
+impl Default for FeatureConfig {
+    fn default() -> Self {
+        Self {
+            max_features: 400,
+            crop_pad: 8,
+            max_crop_side: 400,
+            contrast_threshold: 0.02,
+            max_depth_spread: 0.02,
+            normal_step: 3,
+        }
+    }
+}
+
+/// Keypoints of one frame lifted to 3D, with descriptors.
+#[derive(Debug, Clone, Default)]
+pub struct Features {
+    /// Pixel coordinates `(u, v)` in the full image.
+    pub pixels: Vec<[f64; 2]>,
+    /// Camera-frame 3D points, metres.
+    pub points: Vec<Vec3>,
+    /// Camera-frame unit normals, oriented towards the camera.
+    pub normals: Vec<Vec3>,
+    /// Row-major `len() * 128` SIFT descriptors.
+    pub descriptors: Vec<f32>,
+}
+
+impl Features {
+    /// Number of lifted keypoints.
+    pub fn len(&self) -> usize {
+        self.points.len()
+    }
+    /// `true` when there are none.
+    pub fn is_empty(&self) -> bool {
+        self.points.is_empty()
+    }
+}
+
+/// Pixel rectangle `[x0, x1) x [y0, y1)`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Rect {
+    /// Left column (inclusive).
+    pub x0: usize,
+    /// Top row (inclusive).
+    pub y0: usize,
+    /// Right column (exclusive).
+    pub x1: usize,
+    /// Bottom row (exclusive).
+    pub y1: usize,
+}
+
+impl Rect {
+    /// Width in pixels.
+    pub fn width(&self) -> usize {
+        self.x1 - self.x0
+    }
+    /// Height in pixels.
+    pub fn height(&self) -> usize {
+        self.y1 - self.y0
+    }
+}
+
+/// The mask's bounding box grown by `pad` pixels and clipped to the image; `None` for an empty
+/// mask.
+pub fn mask_crop(mask: &Image<bool>, pad: usize) -> Option<Rect> {
+    let (x0, y0, x1, y1) = mask.bounding_box()?;
+    Some(Rect {
+        x0: x0.saturating_sub(pad),
+        y0: y0.saturating_sub(pad),
+        x1: (x1 + pad).min(mask.width()),
+        y1: (y1 + pad).min(mask.height()),
+    })
+}
+
+/// Grey levels 0-255 (Rec. 601 luma) of `rect`, box-averaged over `factor x factor` blocks.
+/// Returns the buffer and its size.
+pub fn grey_crop(rgb: &Image<[u8; 3]>, rect: Rect, factor: usize) -> (Vec<f32>, usize, usize) {
+    let f = factor.max(1);
+    let w = rect.width() / f;
+    let h = rect.height() / f;
+    let mut out = vec![0f32; w * h];
+    let norm = 1.0 / (f * f) as f32;
+    for y in 0..h {
+        for x in 0..w {
+            let mut acc = 0f32;
+            for dy in 0..f {
+                let row = rgb.row(rect.y0 + y * f + dy);
+                for dx in 0..f {
+                    let [r, g, b] = row[rect.x0 + x * f + dx];
+                    acc += 0.299 * r as f32 + 0.587 * g as f32 + 0.114 * b as f32;
+                }
+            }
+            out[y * w + x] = acc * norm;
+        }
+    }
+    (out, w, h)
+}
+
+/// Camera-frame unit normal at pixel `(x, y)` from depth differences `step` pixels apart, oriented
+/// towards the camera; `None` near holes or depth edges.
+pub fn normal_at(
+    depth: &Image<f32>,
+    cam: &PinholeCamera,
+    x: usize,
+    y: usize,
+    step: usize,
+) -> Option<Vec3> {
+    let (w, h) = depth.size();
+    if x < step || y < step || x + step >= w || y + step >= h {
+        return None;
+    }
+    let p = |xx: usize, yy: usize| -> Option<Vec3> {
+        let z = depth[(xx, yy)];
+        valid_depth(z).then(|| cam.unproject(xx as f64, yy as f64, z as f64))
+    };
+    let c = p(x, y)?;
+    let r = p(x + step, y)?;
+    let l = p(x - step, y)?;
+    let d = p(x, y + step)?;
+    let u = p(x, y - step)?;
+    let jump = 0.01 * step as f64;
+    for q in [&r, &l, &d, &u] {
+        if (q - c).norm() > jump {
+            return None;
+        }
+    }
+    let n = (r - l).cross(&(d - u));
+    let len = n.norm();
+    if !(len > 0.0) {
+        return None;
+    }
+    let n = n / len;
+    Some(if n.dot(&c) > 0.0 { -n } else { n })
+}
+
+/// Reusable feature extractor (holds the SIFT scratch buffers between frames).
+#[derive(Default)]
+pub struct FeatureExtractor {
+    ws: SiftWorkspace,
+}
+
+impl FeatureExtractor {
+    /// A new extractor with empty scratch.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Detects, describes and lifts the features of one frame's object region. An empty mask or a
+    /// crop too small for SIFT gives no features (not an error: the tracker reports the frame).
+    pub fn extract(
+        &mut self,
+        rgb: &Image<[u8; 3]>,
+        depth: &Image<f32>,
+        mask: &Image<bool>,
+        cam: &PinholeCamera,
+        cfg: &FeatureConfig,
+    ) -> Features {
+        let mut out = Features::default();
+        let Some(rect) = mask_crop(mask, cfg.crop_pad) else {
+            return out;
+        };
+        if rgb.size() != mask.size() || depth.size() != mask.size() {
+            return out;
+        }
+        let side = rect.width().max(rect.height());
+        let factor = side.div_ceil(cfg.max_crop_side.max(16)).max(1);
+        let (grey, w, h) = grey_crop(rgb, rect, factor);
+        if w < 16 || h < 16 {
+            return out;
+        }
+        let sift = SiftConfig {
+            n_features: cfg.max_features,
+            contrast_threshold: cfg.contrast_threshold,
+            ..SiftConfig::default()
+        };
+        let Ok(feats) = sift_detect_and_compute(
+            &mut self.ws,
+            &grey,
+            w,
+            h,
+            &sift,
+            FirstOctave::Native,
+            usize::MAX,
+            false,
+        ) else {
+            return out;
+        };
+        let (iw, ih) = depth.size();
+        for (i, kp) in feats.keypoints.iter().enumerate() {
+            let u = rect.x0 as f64 + (kp.x as f64 + 0.5) * factor as f64 - 0.5;
+            let v = rect.y0 as f64 + (kp.y as f64 + 0.5) * factor as f64 - 0.5;
+            let (xi, yi) = (u.round(), v.round());
+            if xi < 2.0 || yi < 2.0 || xi >= (iw - 2) as f64 || yi >= (ih - 2) as f64 {
+                continue;
+            }
+            let (xi, yi) = (xi as usize, yi as usize);
+            if !mask[(xi, yi)] {
+                continue;
+            }
+            let z = depth[(xi, yi)];
+            if !valid_depth(z) {
+                continue;
+            }
+            // Reject depth edges: the whole 5x5 neighbourhood must be valid and close in depth.
+            let mut lo = f32::INFINITY;
+            let mut hi = f32::NEG_INFINITY;
+            for yy in yi - 2..=yi + 2 {
+                for xx in xi - 2..=xi + 2 {
+                    let d = depth[(xx, yy)];
+                    if valid_depth(d) {
+                        lo = lo.min(d);
+                        hi = hi.max(d);
+                    } else {
+                        lo = f32::NEG_INFINITY;
+                    }
+                }
+            }
+            if !(hi - lo <= cfg.max_depth_spread) {
+                continue;
+            }
+            let Some(n) = normal_at(depth, cam, xi, yi, cfg.normal_step) else {
+                continue;
+            };
+            let Some(d) = feats.descriptors.get(i * DESCR_LEN..(i + 1) * DESCR_LEN) else {
+                continue;
+            };
+            out.pixels.push([u, v]);
+            out.points.push(cam.unproject(u, v, z as f64));
+            out.normals.push(n);
+            out.descriptors.extend_from_slice(d);
+        }
+        out
+    }
+}
+
+/// Mutual-nearest-neighbour matches passing Lowe's ratio test (`ratio`, e.g. 0.8) between two
+/// feature sets, as `(index in a, index in b)`.
+pub fn match_features(a: &Features, b: &Features, ratio: f32) -> Vec<(usize, usize)> {
+    if a.is_empty() || b.is_empty() {
+        return Vec::new();
+    }
+    sift_match_descriptors(
+        &a.descriptors,
+        a.len(),
+        &b.descriptors,
+        b.len(),
+        ratio,
+        true,
+    )
+    .into_iter()
+    .filter_map(|[i, j]| (i >= 0 && j >= 0).then_some((i as usize, j as usize)))
+    .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A textured plane (a pattern of blobs) at depth 0.6 m, and the same scene rotated in plane.
+    fn scene(angle: f64) -> (Image<[u8; 3]>, Image<f32>, Image<bool>, PinholeCamera) {
+        let cam = PinholeCamera::new(500.0, 500.0, 160.0, 120.0, 320, 240).expect("valid");
+        let (c, s) = (angle.cos(), angle.sin());
+        let rgb = Image::from_fn(320, 240, |x, y| {
+            let dx = x as f64 - 160.0;
+            let dy = y as f64 - 120.0;
+            // Rotate the sampling position so the pattern rotates by `angle` in the image.
+            let px = c * dx + s * dy;
+            let py = -s * dx + c * dy;
+            let v = 128.0
+                + 60.0 * ((px * 0.11).sin() * (py * 0.07).cos())
+                + 50.0 * ((px * 0.031 + py * 0.05).sin())
+                + 40.0 * (((px * px + py * py).sqrt() * 0.2).sin());
+            let g = v.clamp(0.0, 255.0) as u8;
+            [g, g, g]
+        });
+        let depth = Image::filled(320, 240, 0.6f32);
+        let mask = Image::from_fn(320, 240, |x, y| {
+            let dx = x as f64 - 160.0;
+            let dy = y as f64 - 120.0;
+            dx * dx + dy * dy < 100.0 * 100.0
+        });
+        (rgb, depth, mask, cam)
+    }
+
+    #[test]
+    fn crop_of_empty_mask_is_none_and_pad_clips() {
+        let m = Image::filled(10, 10, false);
+        assert!(mask_crop(&m, 3).is_none());
+        let m = Image::from_fn(10, 10, |x, y| x == 1 && y == 8);
+        assert_eq!(
+            mask_crop(&m, 3),
+            Some(Rect {
+                x0: 0,
+                y0: 5,
+                x1: 5,
+                y1: 10
+            })
+        );
+    }
+
+    #[test]
+    fn features_match_under_in_plane_rotation() {
+        let mut ex = FeatureExtractor::new();
+        let cfg = FeatureConfig::default();
+        let (rgb0, d0, m0, cam) = scene(0.0);
+        let angle = 40f64.to_radians();
+        let (rgb1, d1, m1, _) = scene(angle);
+        let f0 = ex.extract(&rgb0, &d0, &m0, &cam, &cfg);
+        let f1 = ex.extract(&rgb1, &d1, &m1, &cam, &cfg);
+        assert!(f0.len() > 30, "found {}", f0.len());
+        assert!(f1.len() > 30, "found {}", f1.len());
+        // Features lie in the mask, on the plane, facing the camera.
+        for (p, n) in f0.points.iter().zip(&f0.normals) {
+            assert!((p.z - 0.6).abs() < 1e-6);
+            assert!(n.z < -0.99);
+        }
+        let m = match_features(&f0, &f1, 0.8);
+        assert!(m.len() > 15, "matches {}", m.len());
+        // Most matches agree with the true in-plane rotation about the principal point.
+        let (c, s) = (angle.cos(), angle.sin());
+        let good = m
+            .iter()
+            .filter(|&&(i, j)| {
+                let [u0, v0] = f0.pixels[i];
+                let [u1, v1] = f1.pixels[j];
+                // scene(angle) samples the pattern at R(angle) * (p - c): the image content moves
+                // by R(-angle).
+                let (dx, dy) = (u1 - 160.0, v1 - 120.0);
+                let px = c * dx + s * dy + 160.0;
+                let py = -s * dx + c * dy + 120.0;
+                (px - u0).hypot(py - v0) < 2.0
+            })
+            .count();
+        assert!(good * 10 >= m.len() * 8, "{good} of {} consistent", m.len());
+        // An empty mask gives nothing, without panicking.
+        let empty = Image::filled(320, 240, false);
+        assert!(ex.extract(&rgb0, &d0, &empty, &cam, &cfg).is_empty());
+        let no_depth = Image::filled(320, 240, 0.0f32);
+        assert!(ex.extract(&rgb0, &no_depth, &m0, &cam, &cfg).is_empty());
+    }
+}

@@ -1,0 +1,586 @@
+//! The online, model-free tracker. Per frame: features on the masked object are matched against
+//! the previous frame (RANSAC + Kabsch gives a first pose), up to `K` keyframes are chosen by
+//! visibility, and a pose graph over the new frame, the previous frame and those keyframes
+//! (feature point-to-point + dense point-to-plane, Huber) refines the new pose. When that fails
+//! the frame is reported lost with the last good pose, and later frames are re-localized against
+//! the keyframe pool.
+//!
+//! The object frame is fixed by the first frame: its origin is the centre of the first frame's
+//! masked, outlier-filtered point cloud and its axes are those of the first camera. Output poses
+//! are `T_cam_obj` in that frame.
+
+use std::time::Instant;
+
+use sixdope_geom::{Image, ObjectInCamera, PinholeCamera, Se3, Transform, Vec3};
+
+use crate::TrackError;
+use crate::features::{FeatureConfig, FeatureExtractor, match_features};
+use crate::keyframes::{Keyframe, KeyframeConfig, KeyframePool};
+use crate::observation::{DenseConfig, Observation};
+use crate::posegraph::{FeatureEdge, GraphConfig, GraphNode, optimize};
+use crate::ransac::{Correspondence, RansacConfig, ransac_rigid};
+
+/// All tracker settings.
+#[derive(Debug, Clone, Copy)]
+pub struct TrackerConfig {
+    /// Feature detection.
+    pub features: FeatureConfig,
+    /// Dense depth maps.
+    pub dense: DenseConfig,
+    /// RANSAC for frame-to-frame and re-localization estimates.
+    pub ransac: RansacConfig,
+    /// Pose graph optimizer.
+    pub graph: GraphConfig,
+    /// Keyframe pool.
+    pub keyframes: KeyframeConfig,
+    /// Most keyframes in a frame's pose graph (`K`).
+    pub graph_keyframes: usize,
+    /// Lowe ratio for matching.
+    pub match_ratio: f32,
+    /// Fewest valid object points (downsampled) for a frame to be tracked.
+    pub min_points: usize,
+    /// Fewest dense samples of the new frame supported by the graph, as a fraction, for the pose
+    /// to be accepted.
+    pub min_support: f64,
+    /// Fewest RANSAC inliers to re-localize a lost object against a keyframe.
+    pub reloc_min_inliers: usize,
+    /// Keyframes tried (closest viewpoints first) when re-localizing.
+    pub reloc_max_keyframes: usize,
+    /// Feature matches whose points disagree by more than this under the initial pose are not
+    /// put in the graph, metres.
+    pub feature_gate: f64,
+    /// Also optimize (non-fixed) keyframes in each frame's graph (BundleTrack style) instead of
+    /// holding every keyframe fixed.
+    pub optimize_keyframes: bool,
+    /// A frame becomes a keyframe only with at least this support.
+    pub keyframe_min_support: f64,
+}
+
+impl Default for TrackerConfig {
+    fn default() -> Self {
+        Self {
+            features: FeatureConfig::default(),
+            dense: DenseConfig::default(),
+            ransac: RansacConfig::default(),
+            graph: GraphConfig::default(),
+            keyframes: KeyframeConfig::default(),
+            graph_keyframes: 4,
+            match_ratio: 0.85,
+            min_points: 40,
+            min_support: 0.3,
+            reloc_min_inliers: 15,
+            reloc_max_keyframes: 12,
+            feature_gate: 0.02,
+            optimize_keyframes: false,
+            keyframe_min_support: 0.6,
+        }
+    }
+}
+
+/// How a frame was tracked.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TrackStatus {
+    /// Tracked from the previous frame and the keyframes.
+    Ok,
+    /// Not tracked: the pose is the last good one.
+    Lost,
+    /// Tracked again after lost frames, by matching against the keyframe pool.
+    Relocalized,
+}
+
+impl TrackStatus {
+    /// Lower-case name, as written to `track.jsonl`.
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            TrackStatus::Ok => "ok",
+            TrackStatus::Lost => "lost",
+            TrackStatus::Relocalized => "relocalized",
+        }
+    }
+}
+
+/// One frame handed to the tracker.
+#[derive(Debug, Clone, Copy)]
+pub struct FrameInput<'a> {
+    /// Frame index in the sequence (used as keyframe id).
+    pub index: usize,
+    /// Colour, RGB.
+    pub rgb: &'a Image<[u8; 3]>,
+    /// Depth, metres (0 = none).
+    pub depth: &'a Image<f32>,
+    /// Object mask. Without one, a mask is predicted from the previous pose and the keyframes.
+    pub mask: Option<&'a Image<bool>>,
+    /// Intrinsics.
+    pub camera: &'a PinholeCamera,
+}
+
+/// The tracker's answer for one frame.
+#[derive(Debug, Clone)]
+pub struct TrackResult {
+    /// Object in camera, `T_cam_obj` (object frame = the tracker's, see the module docs).
+    pub pose: ObjectInCamera,
+    /// Ok, lost or relocalized.
+    pub status: TrackStatus,
+    /// Feature inliers used (sum over the graph's edges to the new frame).
+    pub inliers: usize,
+    /// Fraction of the frame's dense samples supported by the graph after optimization.
+    pub support: f64,
+    /// `true` when the frame was added to the keyframe pool.
+    pub keyframe: bool,
+    /// Ids of the keyframes in this frame's graph.
+    pub keyframes_used: Vec<usize>,
+    /// Processing time of this frame, milliseconds.
+    pub ms: f64,
+    /// Why the frame is lost, when it is.
+    pub reason: Option<String>,
+}
+
+/// The online tracker.
+pub struct Tracker {
+    cfg: TrackerConfig,
+    extractor: FeatureExtractor,
+    pool: KeyframePool,
+    /// Previous successfully tracked frame (cleared while lost).
+    prev: Option<(Observation, Se3)>,
+    /// `T_obj_cam` of the last good frame.
+    last_good: Option<Se3>,
+    lost: bool,
+    /// Keyframe-keyframe feature matches found when keyframes were added: `(id_a, id_b, pairs)`.
+    kf_edges: Vec<(usize, usize, Vec<(Vec3, Vec3)>)>,
+}
+
+impl Tracker {
+    /// A tracker with the given settings and an empty keyframe pool.
+    pub fn new(cfg: TrackerConfig) -> Self {
+        Self {
+            cfg,
+            extractor: FeatureExtractor::new(),
+            pool: KeyframePool::default(),
+            prev: None,
+            last_good: None,
+            lost: false,
+            kf_edges: Vec::new(),
+        }
+    }
+
+    /// The settings.
+    pub fn config(&self) -> &TrackerConfig {
+        &self.cfg
+    }
+
+    /// The keyframe pool (read-only; see [`Tracker::set_keyframe_pose`]).
+    pub fn keyframes(&self) -> &[Keyframe] {
+        &self.pool.keyframes
+    }
+
+    /// Sets keyframe `id`'s pose (object in camera, in the tracker's object frame) and whether the
+    /// pose graph must hold it fixed from now on: how the object field hands back refined
+    /// keyframe poses.
+    pub fn set_keyframe_pose(
+        &mut self,
+        id: usize,
+        pose: ObjectInCamera,
+        fixed: bool,
+    ) -> Result<(), TrackError> {
+        let k = self
+            .pool
+            .position(id)
+            .ok_or(TrackError::UnknownKeyframe(id))?;
+        if !pose.se3().is_finite() {
+            return Err(TrackError::BadPose(format!(
+                "keyframe {id}: non-finite pose"
+            )));
+        }
+        self.pool.keyframes[k].pose = pose.inverse().se3().to_owned();
+        self.pool.keyframes[k].fixed = fixed;
+        Ok(())
+    }
+
+    fn lost(&mut self, t0: Instant, reason: String) -> TrackResult {
+        self.lost = true;
+        self.prev = None;
+        TrackResult {
+            pose: to_output(&self.last_good.unwrap_or_default()),
+            status: TrackStatus::Lost,
+            inliers: 0,
+            support: 0.0,
+            keyframe: false,
+            keyframes_used: Vec::new(),
+            ms: t0.elapsed().as_secs_f64() * 1e3,
+            reason: Some(reason),
+        }
+    }
+
+    /// Marks a frame lost without processing it (e.g. its files could not be read): the reported
+    /// pose is the last good one and the next frame is re-localized.
+    pub fn skip(&mut self, reason: &str) -> TrackResult {
+        self.lost(Instant::now(), reason.to_string())
+    }
+
+    /// Tracks one frame.
+    pub fn process(&mut self, frame: &FrameInput) -> TrackResult {
+        let t0 = Instant::now();
+        let predicted;
+        let mask = match frame.mask {
+            Some(m) => m,
+            None => {
+                predicted = self.predict_mask(frame);
+                &predicted
+            }
+        };
+        let obs = Observation::build(
+            frame.index,
+            frame.rgb,
+            frame.depth,
+            mask,
+            frame.camera,
+            &mut self.extractor,
+            &self.cfg.features,
+            &self.cfg.dense,
+        );
+        if obs.valid_points < self.cfg.min_points {
+            let why = if obs.mask_pixels == 0 {
+                "empty mask".to_string()
+            } else {
+                format!("only {} valid object points", obs.valid_points)
+            };
+            return self.lost(t0, why);
+        }
+        if self.pool.is_empty() {
+            return self.initialize(obs, t0);
+        }
+        let was_lost = self.lost;
+        // 1. A first estimate: previous frame, then keyframes.
+        let mut init: Option<(Se3, usize, Option<FeatureEdge>)> = None;
+        if let Some((pobs, ppose)) = &self.prev {
+            let m = match_features(&obs.features, &pobs.features, self.cfg.match_ratio);
+            if let Some((t, pairs)) = self.ransac_pairs(&obs, pobs, &m, self.cfg.ransac.min_inliers)
+            {
+                init = Some((
+                    *ppose * t,
+                    pairs.len(),
+                    Some(FeatureEdge { i: 0, j: 1, pairs }),
+                ));
+            }
+        }
+        if init.is_none() {
+            let guess = self.last_good.unwrap_or_default();
+            let (cands, min_inl): (Vec<usize>, usize) = if was_lost {
+                let mut c = self.pool.by_viewpoint(&guess);
+                c.truncate(self.cfg.reloc_max_keyframes);
+                (c, self.cfg.reloc_min_inliers)
+            } else {
+                let mut c = self.pool.by_viewpoint(&guess);
+                c.truncate(self.cfg.graph_keyframes + 2);
+                (c, self.cfg.ransac.min_inliers)
+            };
+            let mut best: Option<(Se3, usize)> = None;
+            for k in cands {
+                let kf = &self.pool.keyframes[k];
+                let m = match_features(&obs.features, &kf.obs.features, self.cfg.match_ratio);
+                if let Some((t, pairs)) = self.ransac_pairs(&obs, &kf.obs, &m, min_inl)
+                    && best.as_ref().is_none_or(|b| pairs.len() > b.1)
+                {
+                    best = Some((kf.pose * t, pairs.len()));
+                }
+            }
+            if let Some((p, n)) = best {
+                init = Some((p, n, None));
+            }
+        }
+        let (init_pose, _, prev_edge) = match init {
+            Some(x) => x,
+            None => match (&self.prev, was_lost) {
+                // Texture-poor frame: start the dense alignment from the previous pose.
+                (Some((_, p)), false) => (*p, 0, None),
+                _ => return self.lost(t0, "no keyframe matched".into()),
+            },
+        };
+        // 2. Keyframes for the graph, by visibility from the initial pose.
+        let mut sel = self
+            .pool
+            .select(&init_pose, self.cfg.graph_keyframes, &self.cfg.keyframes);
+        if sel.is_empty() {
+            sel = self.pool.by_viewpoint(&init_pose);
+            sel.truncate(1);
+        }
+        // 3. Pose graph: node 0 = new frame, node 1 = previous frame (if any), then keyframes.
+        let prev_is_kf = self.prev.as_ref().is_some_and(|(o, _)| {
+            self.pool
+                .position(o.index)
+                .is_some_and(|k| sel.contains(&k))
+        });
+        let mut nodes = vec![GraphNode {
+            pose: init_pose,
+            fixed: false,
+            obs: &obs,
+        }];
+        let mut edges = Vec::new();
+        if let Some((pobs, ppose)) = &self.prev
+            && !prev_is_kf
+        {
+            nodes.push(GraphNode {
+                pose: *ppose,
+                fixed: true,
+                obs: pobs,
+            });
+            if let Some(e) = prev_edge {
+                edges.push(e);
+            }
+        }
+        let mut inliers: usize = edges.iter().map(|e| e.pairs.len()).sum();
+        let mut kf_nodes = Vec::new();
+        for &k in &sel {
+            let kf = &self.pool.keyframes[k];
+            let node = nodes.len();
+            kf_nodes.push((node, k));
+            nodes.push(GraphNode {
+                pose: kf.pose,
+                fixed: kf.fixed || !self.cfg.optimize_keyframes,
+                obs: &kf.obs,
+            });
+            let m = match_features(&obs.features, &kf.obs.features, self.cfg.match_ratio);
+            let gate2 = self.cfg.feature_gate * self.cfg.feature_gate;
+            let pairs: Vec<(Vec3, Vec3)> = m
+                .iter()
+                .map(|&(a, b)| (obs.features.points[a], kf.obs.features.points[b]))
+                .filter(|(a, b)| {
+                    (init_pose.transform_point(a) - kf.pose.transform_point(b)).norm_squared()
+                        <= gate2
+                })
+                .collect();
+            if pairs.len() >= 3 {
+                inliers += pairs.len();
+                edges.push(FeatureEdge {
+                    i: 0,
+                    j: node,
+                    pairs,
+                });
+            }
+        }
+        if self.cfg.optimize_keyframes {
+            for &(na, ka) in &kf_nodes {
+                for &(nb, kb) in &kf_nodes {
+                    let (ida, idb) = (self.pool.keyframes[ka].id, self.pool.keyframes[kb].id);
+                    for (a, b, pairs) in &self.kf_edges {
+                        if *a == ida && *b == idb {
+                            edges.push(FeatureEdge {
+                                i: na,
+                                j: nb,
+                                pairs: pairs.clone(),
+                            });
+                        }
+                    }
+                }
+            }
+        }
+        let mut pairs: Vec<(usize, usize)> = (1..nodes.len()).map(|j| (0, j)).collect();
+        if self.cfg.optimize_keyframes {
+            for a in 0..kf_nodes.len() {
+                for b in a + 1..kf_nodes.len() {
+                    pairs.push((kf_nodes[a].0, kf_nodes[b].0));
+                }
+            }
+        }
+        let report = optimize(&mut nodes, &edges, &pairs, &self.cfg.graph);
+        let pose = nodes[0].pose;
+        let support = report.support.first().copied().unwrap_or(0.0);
+        let kf_poses: Vec<(usize, Se3)> =
+            kf_nodes.iter().map(|&(n, k)| (k, nodes[n].pose)).collect();
+        drop(nodes);
+        if !pose.is_finite() || support < self.cfg.min_support {
+            return self.lost(
+                t0,
+                format!(
+                    "pose graph support {support:.2} below {:.2}",
+                    self.cfg.min_support
+                ),
+            );
+        }
+        if self.cfg.optimize_keyframes {
+            for (k, p) in kf_poses {
+                if !self.pool.keyframes[k].fixed {
+                    self.pool.keyframes[k].pose = p;
+                }
+            }
+        }
+        let status = if was_lost {
+            TrackStatus::Relocalized
+        } else {
+            TrackStatus::Ok
+        };
+        let mut keyframe = false;
+        if support >= self.cfg.keyframe_min_support
+            && self
+                .pool
+                .qualifies(&pose, obs.valid_points, &self.cfg.keyframes)
+        {
+            keyframe = true;
+            if self.cfg.optimize_keyframes {
+                for e in &edges {
+                    if let Some(&(_, k)) = kf_nodes.iter().find(|(n, _)| *n == e.j) {
+                        let idb = self.pool.keyframes[k].id;
+                        self.kf_edges.push((obs.index, idb, e.pairs.clone()));
+                    }
+                }
+            }
+            self.pool.push(Keyframe {
+                id: obs.index,
+                obs: obs.clone(),
+                pose,
+                fixed: false,
+            });
+        }
+        let keyframes_used = sel.iter().map(|&k| self.pool.keyframes[k].id).collect();
+        self.prev = Some((obs, pose));
+        self.last_good = Some(pose);
+        self.lost = false;
+        TrackResult {
+            pose: to_output(&pose),
+            status,
+            inliers,
+            support,
+            keyframe,
+            keyframes_used,
+            ms: t0.elapsed().as_secs_f64() * 1e3,
+            reason: None,
+        }
+    }
+
+    fn initialize(&mut self, obs: Observation, t0: Instant) -> TrackResult {
+        let origin = robust_centre(&obs.samples).unwrap_or_default();
+        // T_obj_cam0: object axes = first camera axes, origin at the cloud centre.
+        let pose = Se3::from_translation(-origin);
+        self.pool.push(Keyframe {
+            id: obs.index,
+            obs: obs.clone(),
+            pose,
+            fixed: true,
+        });
+        self.prev = Some((obs, pose));
+        self.last_good = Some(pose);
+        self.lost = false;
+        TrackResult {
+            pose: to_output(&pose),
+            status: TrackStatus::Ok,
+            inliers: 0,
+            support: 1.0,
+            keyframe: true,
+            keyframes_used: Vec::new(),
+            ms: t0.elapsed().as_secs_f64() * 1e3,
+            reason: None,
+        }
+    }
+
+    /// RANSAC on matches `(index in a, index in b)`: `T_b_a` and the inlier point pairs.
+    fn ransac_pairs(
+        &self,
+        a: &Observation,
+        b: &Observation,
+        matches: &[(usize, usize)],
+        min_inliers: usize,
+    ) -> Option<(Se3, Vec<(Vec3, Vec3)>)> {
+        if matches.len() < min_inliers.max(3) {
+            return None;
+        }
+        let corr: Vec<Correspondence> = matches
+            .iter()
+            .map(|&(i, j)| Correspondence {
+                src: a.features.points[i],
+                dst: b.features.points[j],
+                src_normal: a.features.normals[i],
+                dst_normal: b.features.normals[j],
+            })
+            .collect();
+        let cfg = RansacConfig {
+            min_inliers,
+            seed: self.cfg.ransac.seed ^ (a.index as u64).wrapping_mul(0x9e37_79b9),
+            ..self.cfg.ransac
+        };
+        let res = ransac_rigid(&corr, &cfg)?;
+        let pairs = res
+            .inliers
+            .iter()
+            .map(|&k| (corr[k].src, corr[k].dst))
+            .collect();
+        Some((res.transform, pairs))
+    }
+
+    /// Without a given mask: the pixels where the keyframes' surface, placed at the last good
+    /// pose, projects (dilated), restricted to depths near it.
+    fn predict_mask(&self, frame: &FrameInput) -> Image<bool> {
+        let (w, h) = frame.depth.size();
+        let mut mask = Image::filled(w, h, false);
+        let Some(pose) = self.last_good else {
+            return mask;
+        };
+        let t_cam_obj = pose.inverse();
+        let r = (self.cfg.dense.stride * 2) as i64;
+        for kf in &self.pool.keyframes {
+            let t = t_cam_obj * kf.pose;
+            for p in &kf.obs.samples {
+                let c = t.transform_point(p);
+                let Some(uv) = frame.camera.project(&c) else {
+                    continue;
+                };
+                let (u, v) = (uv[0].round() as i64, uv[1].round() as i64);
+                for y in (v - r).max(0)..(v + r + 1).min(h as i64) {
+                    for x in (u - r).max(0)..(u + r + 1).min(w as i64) {
+                        let (x, y) = (x as usize, y as usize);
+                        let z = frame.depth[(x, y)] as f64;
+                        if z > 0.0 && (z - c.z).abs() < 0.05 {
+                            mask[(x, y)] = true;
+                        }
+                    }
+                }
+            }
+        }
+        mask
+    }
+}
+
+fn to_output(t_obj_cam: &Se3) -> ObjectInCamera {
+    Transform::from_se3(t_obj_cam.inverse())
+}
+
+/// Centre of a point cloud after dropping outliers: the mean of the points within three median
+/// distances of the coordinate-wise median. `None` when empty.
+pub fn robust_centre(points: &[Vec3]) -> Option<Vec3> {
+    if points.is_empty() {
+        return None;
+    }
+    let med = |k: usize| -> f64 {
+        let mut v: Vec<f64> = points.iter().map(|p| p[k]).collect();
+        let m = v.len() / 2;
+        v.select_nth_unstable_by(m, |a, b| a.total_cmp(b));
+        v[m]
+    };
+    let m = Vec3::new(med(0), med(1), med(2));
+    let mut d: Vec<f64> = points.iter().map(|p| (p - m).norm()).collect();
+    let mid = d.len() / 2;
+    d.select_nth_unstable_by(mid, |a, b| a.total_cmp(b));
+    let thresh = 3.0 * d[mid].max(1e-6);
+    let kept: Vec<&Vec3> = points
+        .iter()
+        .filter(|p| (*p - m).norm() <= thresh)
+        .collect();
+    Some(kept.iter().copied().sum::<Vec3>() / kept.len().max(1) as f64)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn robust_centre_ignores_a_far_outlier() {
+        let mut pts: Vec<Vec3> = (0..100)
+            .map(|i| Vec3::new((i % 10) as f64 * 0.01, (i / 10) as f64 * 0.01, 0.5))
+            .collect();
+        let c0 = robust_centre(&pts).expect("non-empty");
+        pts.push(Vec3::new(5.0, 5.0, 5.0));
+        let c1 = robust_centre(&pts).expect("non-empty");
+        assert!((c0 - c1).norm() < 1e-3);
+        assert!((c0 - Vec3::new(0.045, 0.045, 0.5)).norm() < 1e-9);
+        assert!(robust_centre(&[]).is_none());
+    }
+}
