@@ -1,10 +1,208 @@
-//! `sixdope eval` (not implemented yet).
+//! `sixdope eval`: scores a folder of predicted poses against a folder of ground-truth poses
+//! (ADD / ADD-S AUC over [0, 0.1] m, as the BundleSDF benchmark computes them), and optionally a
+//! reconstructed mesh against the ground-truth mesh (Chamfer distance, cm).
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, bail};
+use sixdope_eval::{ChamferOptions, PoseEvaluation, PoseReport, reference_frame};
+use sixdope_geom::{TriMesh, Vec3};
+use sixdope_io::pose::read_pose_dir;
 
 /// Arguments of `sixdope eval`.
-#[derive(clap::Args)]
-pub struct Args {}
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// Folder of ground-truth pose files (`<stem>.txt`, 4x4 object-in-camera, metres).
+    #[arg(long, value_name = "DIR")]
+    pub gt: PathBuf,
+    /// Folder of predicted pose files, matched to the ground truth by file stem.
+    #[arg(long, value_name = "DIR")]
+    pub pred: PathBuf,
+    /// Model points for ADD / ADD-S: `points.xyz`, or a mesh (OBJ/PLY/STL) to sample.
+    #[arg(long, value_name = "FILE")]
+    pub model: PathBuf,
+    /// Ground-truth mesh (GT object frame) for the Chamfer distance.
+    #[arg(long, value_name = "FILE", requires = "pred_mesh")]
+    pub gt_mesh: Option<PathBuf>,
+    /// Reconstructed mesh (the tracker's object frame) for the Chamfer distance.
+    #[arg(long, value_name = "FILE", requires = "gt_mesh")]
+    pub pred_mesh: Option<PathBuf>,
+    /// Refine the reconstructed mesh onto the GT mesh with point-to-point ICP (2 cm threshold)
+    /// before the Chamfer distance.
+    #[arg(long)]
+    pub icp: bool,
+    /// Print one JSON object instead of the table.
+    #[arg(long)]
+    pub json: bool,
+    /// Score the predictions as they are, without the first-frame alignment
+    /// `pred_i * pred_0^-1 * gt_0` (for methods that predict in the GT object frame).
+    #[arg(long)]
+    pub no_align: bool,
+    /// Points sampled on `--model` when it is a mesh.
+    #[arg(long, default_value_t = 10_000, value_name = "N")]
+    pub model_samples: usize,
+    /// Points sampled on each mesh for the Chamfer distance.
+    #[arg(long, default_value_t = 100_000, value_name = "N")]
+    pub mesh_samples: usize,
+    /// Seed of the surface sampling.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+}
+
+/// What `--json` prints: the pose summary, plus `chamfer_cm` when meshes were given.
+#[derive(serde::Serialize)]
+struct JsonOut<'a> {
+    frames: usize,
+    missing: usize,
+    unmatched_predictions: usize,
+    reference_stem: Option<&'a str>,
+    add_auc: f64,
+    adds_auc: f64,
+    add_mean_m: f64,
+    adds_mean_m: f64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    chamfer_cm: Option<f64>,
+}
 
 /// Runs `sixdope eval`.
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("`sixdope eval` is not implemented yet")
+pub fn run(args: Args) -> anyhow::Result<()> {
+    if args.model_samples == 0 || args.mesh_samples == 0 {
+        bail!("--model-samples and --mesh-samples must be positive");
+    }
+    let gt = read_pose_dir(&args.gt).context("reading ground-truth poses")?;
+    if gt.is_empty() {
+        bail!(
+            "no pose files (*.txt) in ground-truth folder {}",
+            args.gt.display()
+        );
+    }
+    let pred = read_pose_dir(&args.pred).context("reading predicted poses")?;
+    if pred.is_empty() {
+        bail!(
+            "no pose files (*.txt) in prediction folder {}",
+            args.pred.display()
+        );
+    }
+    let points = load_model_points(&args.model, args.model_samples, args.seed)?;
+    let n_points = points.len();
+    let report = PoseEvaluation::new(points)
+        .with_context(|| format!("model {}", args.model.display()))?
+        .with_alignment(!args.no_align)
+        .evaluate(&gt, &pred)
+        .with_context(|| {
+            format!(
+                "scoring {} against {}",
+                args.pred.display(),
+                args.gt.display()
+            )
+        })?;
+
+    let chamfer = match (&args.gt_mesh, &args.pred_mesh) {
+        (Some(g), Some(p)) => {
+            let gt_mesh = load_mesh(g)?;
+            let pred_mesh = load_mesh(p)?;
+            let (_, t_gt0, t_pred0) = reference_frame(&gt, &pred)
+                .context("no frame has both a ground-truth and a predicted pose")?;
+            let opts = ChamferOptions {
+                icp: args.icp,
+                n_samples: args.mesh_samples,
+                seed: args.seed,
+                ..ChamferOptions::default()
+            };
+            let r = sixdope_eval::chamfer(&gt_mesh, &pred_mesh, &t_gt0, &t_pred0, &opts)
+                .with_context(|| {
+                    format!("Chamfer distance of {} to {}", p.display(), g.display())
+                })?;
+            Some(r)
+        }
+        _ => None,
+    };
+
+    if args.json {
+        let out = JsonOut {
+            frames: report.frames,
+            missing: report.missing,
+            unmatched_predictions: report.unmatched_predictions,
+            reference_stem: report.reference_stem.as_deref(),
+            add_auc: report.add_auc,
+            adds_auc: report.adds_auc,
+            add_mean_m: report.add_mean_m,
+            adds_mean_m: report.adds_mean_m,
+            chamfer_cm: chamfer.as_ref().map(|c| c.chamfer_cm),
+        };
+        println!("{}", serde_json::to_string(&out)?);
+    } else {
+        print_table(&args, &report, n_points, chamfer.as_ref());
+    }
+    Ok(())
+}
+
+fn print_table(
+    args: &Args,
+    r: &PoseReport,
+    n_points: usize,
+    chamfer: Option<&sixdope_eval::ChamferReport>,
+) {
+    println!("ground truth  {} ({} frames)", args.gt.display(), r.frames);
+    println!(
+        "predictions   {} ({} GT frames without a prediction, {} predictions without GT)",
+        args.pred.display(),
+        r.missing,
+        r.unmatched_predictions
+    );
+    println!("model         {} ({n_points} points)", args.model.display());
+    match &r.reference_stem {
+        Some(s) => println!("aligned at    frame {s} (pred_i * pred_0^-1 * gt_0)"),
+        None => println!("aligned at    - (no alignment)"),
+    }
+    println!();
+    println!("metric   AUC [0, 0.1 m] (%)   mean (cm)");
+    println!(
+        "ADD      {:>17.2}   {:>9.3}",
+        r.add_auc,
+        r.add_mean_m * 100.0
+    );
+    println!(
+        "ADD-S    {:>17.2}   {:>9.3}",
+        r.adds_auc,
+        r.adds_mean_m * 100.0
+    );
+    if let Some(c) = chamfer {
+        println!();
+        println!(
+            "Chamfer distance {:.3} cm ({}; {} of {} predicted faces inside the GT box + 0.3 m)",
+            c.chamfer_cm,
+            match c.icp_fitness {
+                Some(f) => format!("after ICP, fitness {f:.3}"),
+                None => "no ICP".to_string(),
+            },
+            c.pred_faces_kept,
+            c.pred_faces_total
+        );
+    }
+}
+
+/// Model points: `*.xyz` as points, anything else as a mesh sampled uniformly by area.
+fn load_model_points(path: &Path, samples: usize, seed: u64) -> anyhow::Result<Vec<Vec3>> {
+    let is_xyz = path
+        .extension()
+        .and_then(|e| e.to_str())
+        .is_some_and(|e| e.eq_ignore_ascii_case("xyz"));
+    if is_xyz {
+        return Ok(sixdope_io::mesh::read_points_xyz(path)?);
+    }
+    let mesh = load_mesh(path)?;
+    let pts = mesh
+        .sample_surface(samples, seed)
+        .with_context(|| format!("sampling model mesh {}", path.display()))?;
+    Ok(pts.into_iter().map(|(p, _)| p).collect())
+}
+
+/// Reads a mesh file.
+fn load_mesh(path: &Path) -> anyhow::Result<TriMesh> {
+    bail!(
+        "cannot read mesh {}: mesh files (OBJ/PLY/STL) are not supported by this build yet \
+         (sixdope_io::mesh::read_mesh is still to come); use points.xyz for --model",
+        path.display()
+    )
 }

@@ -1,0 +1,269 @@
+//! `sixdope eval` end to end: pose folders the tests write themselves, bad input, and (with
+//! `SIXDOPE_DATA`) the real mustard0 poses scored against themselves.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use sixdope_geom::{ObjectInCamera, Se3, Vec3, Vec6};
+use sixdope_io::pose::write_pose;
+
+fn sixdope(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_sixdope"))
+        .args(args)
+        .output()
+        .expect("run sixdope")
+}
+
+fn json(out: &Output) -> serde_json::Value {
+    assert!(
+        out.status.success(),
+        "sixdope failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("one JSON object on stdout")
+}
+
+/// Asserts a failure with exactly one `error:` line on stderr containing every `needle`.
+fn assert_one_line_error(out: &Output, needles: &[&str]) {
+    assert!(!out.status.success(), "expected failure");
+    let err = String::from_utf8_lossy(&out.stderr);
+    let lines: Vec<&str> = err.trim().lines().collect();
+    assert_eq!(lines.len(), 1, "stderr: {err}");
+    assert!(lines[0].starts_with("error: "), "{err}");
+    for n in needles {
+        assert!(lines[0].contains(n), "`{n}` missing from: {err}");
+    }
+    assert!(!err.contains("panicked"), "{err}");
+}
+
+fn gt_poses(n: usize) -> Vec<(String, ObjectInCamera)> {
+    (0..n)
+        .map(|i| {
+            let f = i as f64 * 0.04;
+            let xi = Vec6::new(0.1 * f.sin(), 0.05, 0.7 + 0.05 * f, f, -0.5 * f, 0.2);
+            (format!("{i:06}"), ObjectInCamera::from_se3(Se3::exp(&xi)))
+        })
+        .collect()
+}
+
+fn write_dir(dir: &Path, poses: &[(String, ObjectInCamera)]) {
+    std::fs::create_dir_all(dir).unwrap();
+    for (s, p) in poses {
+        write_pose(&dir.join(format!("{s}.txt")), p).unwrap();
+    }
+}
+
+/// A 10 x 6 x 4 cm box's corners and face centres as `points.xyz`.
+fn write_model(dir: &Path) -> PathBuf {
+    let mut text = String::new();
+    for x in [-0.05, 0.0, 0.05] {
+        for y in [-0.03, 0.0, 0.03] {
+            for z in [-0.02, 0.0, 0.02] {
+                text.push_str(&format!("{x} {y} {z}\n"));
+            }
+        }
+    }
+    let p = dir.join("points.xyz");
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+struct Fixture {
+    _tmp: tempfile::TempDir,
+    gt: PathBuf,
+    pred: PathBuf,
+    model: PathBuf,
+}
+
+impl Fixture {
+    fn new(pred: &[(String, ObjectInCamera)]) -> Self {
+        let tmp = tempfile::tempdir().unwrap();
+        let gt = tmp.path().join("gt");
+        let pd = tmp.path().join("pred");
+        write_dir(&gt, &gt_poses(100));
+        write_dir(&pd, pred);
+        let model = write_model(tmp.path());
+        Self {
+            _tmp: tmp,
+            gt,
+            pred: pd,
+            model,
+        }
+    }
+
+    fn run(&self, extra: &[&str]) -> Output {
+        let mut args = vec![
+            "eval",
+            "--gt",
+            self.gt.to_str().unwrap(),
+            "--pred",
+            self.pred.to_str().unwrap(),
+            "--model",
+            self.model.to_str().unwrap(),
+        ];
+        args.extend_from_slice(extra);
+        sixdope(&args)
+    }
+}
+
+#[test]
+fn identical_poses_score_100_in_json_and_table() {
+    let fx = Fixture::new(&gt_poses(100));
+    let v = json(&fx.run(&["--json"]));
+    assert_eq!(v["frames"], 100);
+    assert_eq!(v["missing"], 0);
+    assert!(v["add_auc"].as_f64().unwrap() > 99.9999, "{v}");
+    assert!(v["adds_auc"].as_f64().unwrap() > 99.9999, "{v}");
+    assert!(v["add_mean_m"].as_f64().unwrap() < 1e-9, "{v}");
+    assert!(v.get("chamfer_cm").is_none());
+    let out = fx.run(&[]);
+    assert!(out.status.success());
+    let table = String::from_utf8(out.stdout).unwrap();
+    assert!(table.contains("ADD ") && table.contains("ADD-S"), "{table}");
+    assert_eq!(table.matches("100.00").count(), 2, "{table}");
+}
+
+#[test]
+fn constant_5cm_error_scores_about_50() {
+    // Frame 0 exact, all later frames 5 cm off along the camera z axis.
+    let shift = Se3::from_translation(Vec3::new(0.0, 0.0, 0.05));
+    let pred: Vec<_> = gt_poses(100)
+        .into_iter()
+        .enumerate()
+        .map(|(i, (s, p))| {
+            let q = if i == 0 {
+                p
+            } else {
+                ObjectInCamera::from_se3(shift * *p.se3())
+            };
+            (s, q)
+        })
+        .collect();
+    let fx = Fixture::new(&pred);
+    let v = json(&fx.run(&["--json"]));
+    // 1 error of 0 and 99 of 5 cm: 50 + 100 / n with n = 100.
+    let add = v["add_auc"].as_f64().unwrap();
+    assert!((add - 51.0).abs() < 1e-6, "{v}");
+    assert!(
+        (v["add_mean_m"].as_f64().unwrap() - 0.0495).abs() < 1e-9,
+        "{v}"
+    );
+}
+
+#[test]
+fn missing_predictions_count_as_failures() {
+    let fx = Fixture::new(&gt_poses(100)[..60]);
+    let v = json(&fx.run(&["--json"]));
+    assert_eq!(v["frames"], 100);
+    assert_eq!(v["missing"], 40);
+    assert!((v["add_auc"].as_f64().unwrap() - 60.0).abs() < 1e-6, "{v}");
+    assert!((v["adds_auc"].as_f64().unwrap() - 60.0).abs() < 1e-6, "{v}");
+}
+
+#[test]
+fn model_frame_of_a_model_free_tracker_is_aligned_away() {
+    // The tracker's object frame is the GT frame moved by X: pred_i = gt_i * X.
+    let x = Se3::exp(&Vec6::new(0.02, -0.01, 0.03, 0.5, 1.0, -2.0));
+    let pred: Vec<_> = gt_poses(100)
+        .into_iter()
+        .map(|(s, p)| (s, ObjectInCamera::from_se3(*p.se3() * x)))
+        .collect();
+    let fx = Fixture::new(&pred);
+    let v = json(&fx.run(&["--json"]));
+    assert!(v["add_auc"].as_f64().unwrap() > 99.9999, "{v}");
+    assert_eq!(v["reference_stem"], "000000");
+    let v = json(&fx.run(&["--json", "--no-align"]));
+    assert!(v["add_auc"].as_f64().unwrap() < 50.0, "{v}");
+}
+
+#[test]
+fn missing_folder_is_one_clear_error() {
+    let fx = Fixture::new(&gt_poses(3));
+    let nope = fx.gt.with_file_name("no_such_folder");
+    let out = sixdope(&[
+        "eval",
+        "--gt",
+        nope.to_str().unwrap(),
+        "--pred",
+        fx.pred.to_str().unwrap(),
+        "--model",
+        fx.model.to_str().unwrap(),
+    ]);
+    assert_one_line_error(&out, &["no_such_folder", "does not exist"]);
+    let out = sixdope(&[
+        "eval",
+        "--gt",
+        fx.gt.to_str().unwrap(),
+        "--pred",
+        fx.pred.to_str().unwrap(),
+        "--model",
+        nope.join("points.xyz").to_str().unwrap(),
+    ]);
+    assert_one_line_error(&out, &["points.xyz", "does not exist"]);
+}
+
+#[test]
+fn prediction_stems_that_match_nothing_are_one_clear_error() {
+    let renamed: Vec<_> = gt_poses(100)
+        .into_iter()
+        .map(|(s, p)| (format!("frame_{s}"), p))
+        .collect();
+    let fx = Fixture::new(&renamed);
+    let out = fx.run(&["--json"]);
+    assert_one_line_error(&out, &["frame_000000", "`000000`", "pred"]);
+    // An empty prediction folder.
+    let empty = fx.pred.with_file_name("empty");
+    std::fs::create_dir_all(&empty).unwrap();
+    let out = sixdope(&[
+        "eval",
+        "--gt",
+        fx.gt.to_str().unwrap(),
+        "--pred",
+        empty.to_str().unwrap(),
+        "--model",
+        fx.model.to_str().unwrap(),
+    ]);
+    assert_one_line_error(&out, &["no pose files", "empty"]);
+}
+
+#[test]
+fn malformed_pose_file_is_one_clear_error() {
+    let fx = Fixture::new(&gt_poses(100));
+    std::fs::write(
+        fx.pred.join("000042.txt"),
+        "1 0 0 0\n0 1 0 0\n0 0 1\n0 0 0 1\n",
+    )
+    .unwrap();
+    let out = fx.run(&[]);
+    assert_one_line_error(&out, &["000042.txt", "row 3"]);
+    std::fs::write(fx.gt.join("000007.txt"), "1 0 0 nan\n").unwrap();
+    let out = fx.run(&[]);
+    assert_one_line_error(&out, &["000007.txt", "ground-truth"]);
+}
+
+#[test]
+fn mustard0_against_itself_scores_100() {
+    let Some(data) = std::env::var_os("SIXDOPE_DATA") else {
+        eprintln!("skipped: SIXDOPE_DATA is not set (needs mustard0 and models/)");
+        return;
+    };
+    let d = PathBuf::from(data);
+    let poses = d.join("mustard0/poses_foundationpose");
+    let model = d.join("models/006_mustard_bottle/points.xyz");
+    let p = poses.to_str().unwrap();
+    let out = sixdope(&[
+        "eval",
+        "--gt",
+        p,
+        "--pred",
+        p,
+        "--model",
+        model.to_str().unwrap(),
+        "--json",
+    ]);
+    let v = json(&out);
+    assert_eq!(v["frames"], 737);
+    assert_eq!(v["missing"], 0);
+    assert!(v["add_auc"].as_f64().unwrap() > 99.9999, "{v}");
+    assert!(v["adds_auc"].as_f64().unwrap() > 99.9999, "{v}");
+}
