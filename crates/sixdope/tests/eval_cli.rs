@@ -1,6 +1,9 @@
 //! `sixdope eval` end to end: pose folders the tests write themselves, bad input, and (with
 //! `SIXDOPE_DATA`) the real mustard0 poses scored against themselves.
 
+// Test helpers outside `#[test]` functions unwrap freely too (clippy.toml only covers the latter).
+#![allow(clippy::unwrap_used)]
+
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
