@@ -6,6 +6,7 @@ pub mod error;
 pub mod gaussian_ply;
 pub mod image_io;
 pub mod mesh;
+pub mod pickle;
 pub mod pose;
 pub mod sequence;
 

@@ -17,6 +17,7 @@ use sixdope_geom::{Image, ObjectInCamera, PinholeCamera};
 use crate::IoError;
 
 pub mod files;
+pub mod ho3d;
 pub mod ycbineoat;
 
 pub use files::{DepthEncoding, FileSequence, FrameFiles};
@@ -141,7 +142,8 @@ pub fn open_sequence(path: &Path, opts: &OpenOptions) -> Result<Box<dyn Sequence
     let seq = match format {
         Format::Ycbineoat => ycbineoat::open_ycbineoat(path, opts)?,
         Format::Ycbv => ycbineoat::open_ycbv(path, opts)?,
-        Format::Ho3d | Format::Bop => {
+        Format::Ho3d => ho3d::open_ho3d(path, opts)?,
+        Format::Bop => {
             return Err(IoError::Invalid(format!(
                 "{}: the {format:?} reader is not implemented yet",
                 path.display()

@@ -10,6 +10,7 @@ use sixdope_geom::{Image, ObjectInCamera, PinholeCamera};
 
 use crate::IoError;
 use crate::image_io::{read_depth_ho3d, read_depth_u16, read_mask, read_rgb};
+use crate::pose::read_pose_dir;
 use crate::sequence::{Format, Frame, Sequence};
 
 /// How a depth image stores distances.
@@ -238,4 +239,97 @@ pub fn attach_masks(frames: &mut [FrameFiles], masks_dir: &Path) -> Result<(), I
         )));
     }
     Ok(())
+}
+
+/// Ground-truth poses from a folder of 4x4 pose files, one per frame stem. Every frame must
+/// have one, and every pose file must belong to one of `all_stems` (the stems of the colour
+/// images, frames skipped for lack of depth included): otherwise the counts do not match and
+/// the error names the folder and the first stem at fault.
+pub fn attach_poses(
+    frames: &mut [FrameFiles],
+    pose_dir: &Path,
+    all_stems: &[String],
+) -> Result<(), IoError> {
+    let p = require_dir(pose_dir, "pose")?;
+    let poses: HashMap<String, ObjectInCamera> = read_pose_dir(&p)?.into_iter().collect();
+    if let Some(f) = frames.iter().find(|f| !poses.contains_key(&f.stem)) {
+        return Err(IoError::Mismatch(format!(
+            "{}: {} pose files for {} frames; frame `{}` ({}) has no pose file",
+            p.display(),
+            poses.len(),
+            frames.len(),
+            f.stem,
+            f.rgb.display()
+        )));
+    }
+    let known: std::collections::HashSet<&str> = all_stems.iter().map(String::as_str).collect();
+    let mut extra: Vec<&String> = poses
+        .keys()
+        .filter(|s| !known.contains(s.as_str()))
+        .collect();
+    extra.sort();
+    if let Some(s) = extra.first() {
+        return Err(IoError::Mismatch(format!(
+            "{}: {} pose files for {} rgb images; pose file `{s}.txt` has no rgb image ({} such)",
+            p.display(),
+            poses.len(),
+            all_stems.len(),
+            extra.len()
+        )));
+    }
+    for f in frames.iter_mut() {
+        f.gt_pose = poses.get(&f.stem).copied();
+    }
+    Ok(())
+}
+
+/// The colour images of `dir/rgb/` paired by stem with the depth images of `dir/depth/`.
+#[derive(Debug, Clone)]
+pub struct RgbDepth {
+    /// Stems of every colour image, sorted (numerically when all are integers).
+    pub all_stems: Vec<String>,
+    /// `(stem, rgb, depth)` of the colour images that have a depth image, in stem order.
+    pub pairs: Vec<(String, PathBuf, PathBuf)>,
+}
+
+/// Pairs `dir/rgb/*.{png,jpg}` with `dir/depth/*.png` by stem. A colour image without depth is
+/// skipped with one warning line on stderr (naming how many and the first); no pair at all is
+/// an error.
+pub fn pair_rgb_depth(dir: &Path, name: &str) -> Result<RgbDepth, IoError> {
+    let rgb_dir = require_dir(&dir.join("rgb"), "rgb")?;
+    let depth_dir = require_dir(&dir.join("depth"), "depth")?;
+    let (rgb_order, mut rgb_map) = stem_map(&rgb_dir, &["png", "jpg", "jpeg"])?;
+    if rgb_order.is_empty() {
+        return Err(IoError::Invalid(format!(
+            "{} holds no .png or .jpg image",
+            rgb_dir.display()
+        )));
+    }
+    let (_, mut depth_map) = stem_map(&depth_dir, &["png"])?;
+    let mut pairs = Vec::with_capacity(rgb_order.len());
+    let mut skipped = Vec::new();
+    for s in &rgb_order {
+        match (rgb_map.remove(s), depth_map.remove(s)) {
+            (Some(r), Some(d)) => pairs.push((s.clone(), r, d)),
+            _ => skipped.push(s.as_str()),
+        }
+    }
+    if pairs.is_empty() {
+        return Err(IoError::Mismatch(format!(
+            "no rgb image in {} has a depth image of the same stem in {}",
+            rgb_dir.display(),
+            depth_dir.display()
+        )));
+    }
+    if let Some(first) = skipped.first() {
+        eprintln!(
+            "warning: {name}: skipping {} rgb frame(s) without a depth image in {} (first: {first})",
+            skipped.len(),
+            depth_dir.display()
+        );
+    }
+    Ok(RgbDepth {
+        all_stems: rgb_order,
+        pairs,
+    })
 }

@@ -19,17 +19,14 @@
 //! - a pose folder must hold exactly one pose per rgb stem: a frame without a pose file, or a
 //!   pose file without an rgb frame, is an error naming the folder and the stem.
 
-use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
-use sixdope_geom::ObjectInCamera;
-
 use super::files::{
-    DepthEncoding, FileSequence, FrameFiles, attach_masks, require_dir, resolve_dir, stem_map,
+    DepthEncoding, FileSequence, FrameFiles, attach_masks, attach_poses, pair_rgb_depth,
+    require_dir, resolve_dir,
 };
 use crate::IoError;
 use crate::image_io::{image_size, read_cam_k};
-use crate::pose::read_pose_dir;
 use crate::sequence::{Format, OpenOptions};
 
 /// Sub-folders of `dir`, sorted by name.
@@ -137,49 +134,17 @@ fn open_layout(
     masks: Option<PathBuf>,
     poses: Option<PathBuf>,
 ) -> Result<FileSequence, IoError> {
-    let rgb_dir = require_dir(&dir.join("rgb"), "rgb")?;
-    let depth_dir = require_dir(&dir.join("depth"), "depth")?;
-    let (rgb_order, rgb_map) = stem_map(&rgb_dir, &["png", "jpg", "jpeg"])?;
-    if rgb_order.is_empty() {
-        return Err(IoError::Invalid(format!(
-            "{} holds no .png or .jpg image",
-            rgb_dir.display()
-        )));
-    }
-    let (_, depth_map) = stem_map(&depth_dir, &["png"])?;
-    let kept: Vec<&String> = rgb_order
-        .iter()
-        .filter(|s| depth_map.contains_key(*s))
-        .collect();
-    let skipped = rgb_order.len() - kept.len();
-    if kept.is_empty() {
-        return Err(IoError::Mismatch(format!(
-            "no rgb image in {} has a depth image of the same stem in {}",
-            rgb_dir.display(),
-            depth_dir.display()
-        )));
-    }
-    if skipped > 0 {
-        let first = rgb_order
-            .iter()
-            .find(|s| !depth_map.contains_key(*s))
-            .map(String::as_str)
-            .unwrap_or("");
-        eprintln!(
-            "warning: {name}: skipping {skipped} rgb frame(s) without a depth image in {} (first: {first})",
-            depth_dir.display()
-        );
-    }
-    let first_rgb = &rgb_map[kept[0]];
-    let (w, h) = image_size(first_rgb)?;
+    let pairs = pair_rgb_depth(dir, &name)?;
+    let (w, h) = image_size(&pairs.pairs[0].1)?;
     let cam_path = dir.join("cam_K.txt");
     let camera = read_cam_k(&cam_path, w, h)?;
-    let mut frames: Vec<FrameFiles> = kept
-        .iter()
-        .map(|s| FrameFiles {
-            stem: (*s).clone(),
-            rgb: rgb_map[*s].clone(),
-            depth: depth_map[*s].clone(),
+    let mut frames: Vec<FrameFiles> = pairs
+        .pairs
+        .into_iter()
+        .map(|(stem, rgb, depth)| FrameFiles {
+            stem,
+            rgb,
+            depth,
             depth_encoding: DepthEncoding::U16 {
                 metres_per_unit: 0.001,
             },
@@ -192,32 +157,7 @@ fn open_layout(
         attach_masks(&mut frames, &require_dir(&m, "mask")?)?;
     }
     if let Some(p) = poses {
-        let p = require_dir(&p, "pose")?;
-        let poses: HashMap<String, ObjectInCamera> = read_pose_dir(&p)?.into_iter().collect();
-        if let Some(f) = frames.iter().find(|f| !poses.contains_key(&f.stem)) {
-            return Err(IoError::Mismatch(format!(
-                "{}: {} pose files for {} frames; frame `{}` ({}) has no pose file",
-                p.display(),
-                poses.len(),
-                frames.len(),
-                f.stem,
-                f.rgb.display()
-            )));
-        }
-        let mut extra: Vec<&String> = poses.keys().filter(|s| !rgb_map.contains_key(*s)).collect();
-        extra.sort();
-        if let Some(s) = extra.first() {
-            return Err(IoError::Mismatch(format!(
-                "{}: {} pose files for {} rgb images; pose file `{s}.txt` has no rgb image ({} such)",
-                p.display(),
-                poses.len(),
-                rgb_order.len(),
-                extra.len()
-            )));
-        }
-        for f in &mut frames {
-            f.gt_pose = poses.get(&f.stem).copied();
-        }
+        attach_poses(&mut frames, &p, &pairs.all_stems)?;
     }
     FileSequence::new(name, format, frames)
 }
