@@ -16,6 +16,7 @@ use sixdope_geom::{Image, ObjectInCamera, PinholeCamera};
 
 use crate::IoError;
 
+pub mod bop;
 pub mod files;
 pub mod ho3d;
 pub mod ycbineoat;
@@ -143,12 +144,7 @@ pub fn open_sequence(path: &Path, opts: &OpenOptions) -> Result<Box<dyn Sequence
         Format::Ycbineoat => ycbineoat::open_ycbineoat(path, opts)?,
         Format::Ycbv => ycbineoat::open_ycbv(path, opts)?,
         Format::Ho3d => ho3d::open_ho3d(path, opts)?,
-        Format::Bop => {
-            return Err(IoError::Invalid(format!(
-                "{}: the {format:?} reader is not implemented yet",
-                path.display()
-            )));
-        }
+        Format::Bop => bop::open_bop(path, opts)?,
     };
     Ok(Box::new(seq))
 }
