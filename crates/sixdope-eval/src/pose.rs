@@ -376,6 +376,32 @@ mod tests {
     }
 
     #[test]
+    fn errors_match_the_camera_frame_definitions_by_brute_force() {
+        // BundleSDF: add = mean |pred p - gt p|; adi = mean over gt points of the distance to
+        // the nearest predicted point, both in the camera frame.
+        let pts = cube_points();
+        let ev = PoseEvaluation::new(pts.clone()).unwrap();
+        let gt = pose([0.05, -0.02, 0.6, 0.3, 0.2, 0.1]);
+        let pred = pose([0.07, -0.01, 0.58, 0.5, 0.1, 0.0]);
+        let g: Vec<Vec3> = pts.iter().map(|p| gt.transform_point(p)).collect();
+        let q: Vec<Vec3> = pts.iter().map(|p| pred.transform_point(p)).collect();
+        let add = g.iter().zip(&q).map(|(a, b)| (a - b).norm()).sum::<f64>() / pts.len() as f64;
+        let adi = g
+            .iter()
+            .map(|a| {
+                q.iter()
+                    .map(|b| (a - b).norm())
+                    .fold(f64::INFINITY, f64::min)
+            })
+            .sum::<f64>()
+            / pts.len() as f64;
+        let (e_add, e_adi) = ev.errors(&gt, &pred);
+        assert!((e_add - add).abs() < 1e-12, "{e_add} vs {add}");
+        assert!((e_adi - adi).abs() < 1e-12, "{e_adi} vs {adi}");
+        assert!(adi < add && adi > 0.0);
+    }
+
+    #[test]
     fn bad_inputs_are_errors() {
         assert!(PoseEvaluation::new(vec![]).is_err());
         assert!(PoseEvaluation::new(vec![Vec3::new(f64::NAN, 0.0, 0.0)]).is_err());

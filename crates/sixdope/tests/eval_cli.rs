@@ -7,7 +7,8 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-use sixdope_geom::{ObjectInCamera, Se3, Vec3, Vec6};
+use sixdope_geom::{ObjectInCamera, Se3, TriMesh, Vec3, Vec6};
+use sixdope_io::mesh::write_ply;
 use sixdope_io::pose::write_pose;
 
 fn sixdope(args: &[&str]) -> Output {
@@ -244,6 +245,110 @@ fn malformed_pose_file_is_one_clear_error() {
     assert_one_line_error(&out, &["000007.txt", "ground-truth"]);
 }
 
+/// The tracker's object frame in the mesh tests: GT object frame moved by `X`.
+fn tracker_frame() -> Se3 {
+    Se3::exp(&Vec6::new(0.02, -0.01, 0.03, 0.5, 1.0, -2.0))
+}
+
+/// A fixture whose predictions are `gt_i * X`, with a 20 x 20 x 0.4 cm plate as the GT mesh and
+/// the plate moved by `shift` (GT object frame) and expressed in the tracker's frame as the
+/// predicted mesh. Returns the fixture and the two mesh paths.
+fn mesh_fixture(shift: Se3) -> (Fixture, PathBuf, PathBuf) {
+    let x = tracker_frame();
+    let pred: Vec<_> = gt_poses(100)
+        .into_iter()
+        .map(|(s, p)| (s, ObjectInCamera::from_se3(*p.se3() * x)))
+        .collect();
+    let fx = Fixture::new(&pred);
+    let plate = TriMesh::cuboid(Vec3::new(0.2, 0.2, 0.004));
+    let gt_mesh = fx.gt.with_file_name("gt_mesh.ply");
+    write_ply(&gt_mesh, &plate).unwrap();
+    let pred_mesh = fx.gt.with_file_name("pred_mesh.ply");
+    write_ply(&pred_mesh, &plate.transformed(&(x.inverse() * shift))).unwrap();
+    (fx, gt_mesh, pred_mesh)
+}
+
+#[test]
+fn chamfer_distance_from_mesh_files() {
+    let run = |shift: Se3, extra: &[&str]| {
+        let (fx, g, p) = mesh_fixture(shift);
+        let mut args = vec![
+            "--json",
+            "--gt-mesh",
+            g.to_str().unwrap(),
+            "--pred-mesh",
+            p.to_str().unwrap(),
+            "--mesh-samples",
+            "20000",
+        ];
+        args.extend_from_slice(extra);
+        json(&fx.run(&args))
+    };
+    // The same plate in the tracker's frame: moved back by gt_0^-1 * pred_0 = X, CD ~ 0 (the PLY
+    // stores f32 coordinates).
+    let v = run(Se3::identity(), &[]);
+    assert!(v["chamfer_cm"].as_f64().unwrap() < 1e-3, "{v}");
+    assert!(v["add_auc"].as_f64().unwrap() > 99.9999, "{v}");
+    // Shifted 1 mm along the plate normal: about 0.1 cm without ICP, ~0 with it.
+    let shift = Se3::from_translation(Vec3::new(0.0, 0.0, 0.001));
+    let v = run(shift, &[]);
+    let cd = v["chamfer_cm"].as_f64().unwrap();
+    assert!(cd > 0.09 && cd < 0.1001, "{v}");
+    let v = run(shift, &["--icp"]);
+    assert!(v["chamfer_cm"].as_f64().unwrap() < 0.005, "{v}");
+}
+
+#[test]
+fn model_given_as_a_mesh_is_sampled() {
+    let (fx, g, _) = mesh_fixture(Se3::identity());
+    let out = sixdope(&[
+        "eval",
+        "--gt",
+        fx.gt.to_str().unwrap(),
+        "--pred",
+        fx.pred.to_str().unwrap(),
+        "--model",
+        g.to_str().unwrap(),
+        "--model-samples",
+        "2000",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let table = String::from_utf8(out.stdout).unwrap();
+    assert!(table.contains("(2000 points)"), "{table}");
+    assert_eq!(table.matches("100.00").count(), 2, "{table}");
+}
+
+#[test]
+fn bad_mesh_files_are_one_clear_error() {
+    let (fx, g, _) = mesh_fixture(Se3::identity());
+    let bad = g.with_file_name("broken.ply");
+    std::fs::write(&bad, "ply\nformat nonsense 1.0\nend_header\n").unwrap();
+    let out = fx.run(&[
+        "--gt-mesh",
+        g.to_str().unwrap(),
+        "--pred-mesh",
+        bad.to_str().unwrap(),
+    ]);
+    assert_one_line_error(&out, &["broken.ply"]);
+    let out = sixdope(&[
+        "eval",
+        "--gt",
+        fx.gt.to_str().unwrap(),
+        "--pred",
+        fx.pred.to_str().unwrap(),
+        "--model",
+        bad.with_file_name("model.abc").to_str().unwrap(),
+    ]);
+    assert_one_line_error(&out, &["model.abc"]);
+    // --gt-mesh needs --pred-mesh.
+    let out = fx.run(&["--gt-mesh", g.to_str().unwrap()]);
+    assert!(!out.status.success());
+}
+
 #[test]
 fn mustard0_against_itself_scores_100() {
     let Some(data) = std::env::var_os("SIXDOPE_DATA") else {
@@ -269,4 +374,25 @@ fn mustard0_against_itself_scores_100() {
     assert_eq!(v["missing"], 0);
     assert!(v["add_auc"].as_f64().unwrap() > 99.9999, "{v}");
     assert!(v["adds_auc"].as_f64().unwrap() > 99.9999, "{v}");
+    // And its YCB mesh against itself through the same poses: Chamfer distance 0.
+    let mesh = d.join("models/006_mustard_bottle/geometry.obj");
+    let m = mesh.to_str().unwrap();
+    let out = sixdope(&[
+        "eval",
+        "--gt",
+        p,
+        "--pred",
+        p,
+        "--model",
+        model.to_str().unwrap(),
+        "--gt-mesh",
+        m,
+        "--pred-mesh",
+        m,
+        "--mesh-samples",
+        "20000",
+        "--json",
+    ]);
+    let v = json(&out);
+    assert!(v["chamfer_cm"].as_f64().unwrap() < 1e-6, "{v}");
 }

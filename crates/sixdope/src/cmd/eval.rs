@@ -198,11 +198,7 @@ fn load_model_points(path: &Path, samples: usize, seed: u64) -> anyhow::Result<V
     Ok(pts.into_iter().map(|(p, _)| p).collect())
 }
 
-/// Reads a mesh file.
+/// Reads a mesh file (OBJ, PLY or STL, by extension); errors name the file.
 fn load_mesh(path: &Path) -> anyhow::Result<TriMesh> {
-    bail!(
-        "cannot read mesh {}: mesh files (OBJ/PLY/STL) are not supported by this build yet \
-         (sixdope_io::mesh::read_mesh is still to come); use points.xyz for --model",
-        path.display()
-    )
+    Ok(sixdope_io::mesh::read_mesh(path)?)
 }
