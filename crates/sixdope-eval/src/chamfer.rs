@@ -209,6 +209,7 @@ mod tests {
         let pred = gt.transformed(&shift);
         let id = ObjectInCamera::identity();
         let cd = chamfer_cm(&gt, &pred, &id, &id, false, 30_000, 1).unwrap();
+        eprintln!("plate shifted 1 mm: CD {cd:.4} cm");
         assert!(cd > 0.09 && cd <= 0.1 + 1e-9, "{cd}");
         // ICP takes the shift out.
         let cd = chamfer_cm(&gt, &pred, &id, &id, true, 30_000, 1).unwrap();
@@ -222,6 +223,7 @@ mod tests {
         let pred = TriMesh::uv_sphere(0.051, 48, 96);
         let id = ObjectInCamera::identity();
         let r = chamfer(&gt, &pred, &id, &id, &opts(false)).unwrap();
+        eprintln!("spheres 1 mm apart: CD {:.4} cm", r.chamfer_cm);
         assert!((r.chamfer_cm - 0.1).abs() < 0.01, "{r:?}");
         assert!((r.gt_to_pred_m - r.pred_to_gt_m).abs() < 2e-4, "{r:?}");
     }

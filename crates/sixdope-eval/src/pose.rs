@@ -345,6 +345,13 @@ mod tests {
             .map(|(i, (s, g))| (s.clone(), if i == 0 { *g } else { *g * spin }))
             .collect();
         let r = ev.evaluate(&gt, &pred).unwrap();
+        eprintln!(
+            "can spun 2.5 rad: ADD AUC {:.2}, ADD-S AUC {:.2}, ADD {:.2} cm, ADD-S {:.3} cm",
+            r.add_auc,
+            r.adds_auc,
+            r.add_mean_m * 100.0,
+            r.adds_mean_m * 100.0
+        );
         assert!(r.adds_auc > 97.0, "ADD-S AUC {}", r.adds_auc);
         assert!(r.add_auc < 60.0, "ADD AUC {}", r.add_auc);
         // ADD by hand for side points: chord 2 r sin(2.5 / 2) = 6.46 cm; caps pull the mean down.
