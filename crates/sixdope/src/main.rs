@@ -6,6 +6,8 @@
 use clap::{Parser, Subcommand};
 
 mod cmd;
+#[allow(dead_code)] // wired into `track` once the tracker lands
+mod report;
 
 /// Online, model-free 6D object pose tracking and reconstruction from one RGB-D camera.
 #[derive(Parser)]

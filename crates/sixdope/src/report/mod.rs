@@ -1,0 +1,348 @@
+//! `OUT/report.html`: one self-contained page (images inline as base64 PNG, charts inline as SVG)
+//! that shows what a tracking run did — frames with the estimated pose drawn, pose and error
+//! curves, ADD / ADD-S accuracy–threshold curves, a timing histogram and the keyframes.
+//!
+//! It reads what `sixdope track` wrote (`summary.json`, `track.jsonl`, `poses/`), so it can be
+//! made again for any finished or interrupted run.
+
+mod draw;
+pub mod svg;
+
+use std::collections::HashMap;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+use sixdope_eval::PoseReport;
+use sixdope_geom::{ObjectInCamera, so3};
+use sixdope_io::Sequence;
+
+use svg::{LinePlot, Series};
+
+/// What the report is made from, besides the files in the output folder.
+pub struct ReportInputs<'a> {
+    /// The run's output folder (holds `summary.json`, `track.jsonl`, `poses/`).
+    pub out_dir: &'a Path,
+    /// The tracked sequence, for the contact sheet (frames are decoded on demand).
+    pub sequence: Option<&'a dyn Sequence>,
+    /// Ground-truth poses `(stem, T_cam_obj)` in the GT object frame, for error curves.
+    pub ground_truth: Option<&'a [(String, ObjectInCamera)]>,
+    /// ADD / ADD-S scores of the run, for accuracy–threshold curves.
+    pub evaluation: Option<&'a PoseReport>,
+    /// Length of the drawn pose axes, metres.
+    pub axis_length_m: f64,
+    /// Frames on the contact sheet.
+    pub thumbnails: usize,
+}
+
+/// One line of `track.jsonl`.
+#[derive(Debug, Clone, serde::Deserialize)]
+struct FrameRecord {
+    stem: String,
+    status: String,
+    #[serde(default)]
+    ms: f64,
+    #[serde(default)]
+    keyframe: bool,
+}
+
+fn read_records(path: &Path) -> anyhow::Result<Vec<FrameRecord>> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let mut out = Vec::new();
+    for (i, line) in text.lines().enumerate() {
+        if line.trim().is_empty() {
+            continue;
+        }
+        // An interrupted run can leave a torn last line: keep what parses.
+        match serde_json::from_str::<FrameRecord>(line) {
+            Ok(r) => out.push(r),
+            Err(e) => eprintln!("warning: {} line {}: {e}; skipped", path.display(), i + 1),
+        }
+    }
+    Ok(out)
+}
+
+fn html_escape(s: &str) -> String {
+    s.replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;")
+        .replace('"', "&quot;")
+}
+
+/// Writes `report.html` into `inputs.out_dir` and returns its path.
+pub fn write_report(inputs: &ReportInputs<'_>) -> anyhow::Result<PathBuf> {
+    let out = inputs.out_dir;
+    let summary_path = out.join("summary.json");
+    let summary: serde_json::Value = match std::fs::read_to_string(&summary_path) {
+        Ok(t) => serde_json::from_str(&t)
+            .with_context(|| format!("cannot parse {}", summary_path.display()))?,
+        Err(_) => serde_json::Value::Object(Default::default()),
+    };
+    let records = read_records(&out.join("track.jsonl")).unwrap_or_default();
+    let poses: HashMap<String, ObjectInCamera> = match sixdope_io::pose::read_pose_dir(&out.join("poses")) {
+        Ok(v) => v.into_iter().collect(),
+        Err(_) => HashMap::new(),
+    };
+
+    let title = summary
+        .get("sequence")
+        .and_then(|v| v.as_str())
+        .map(str::to_string)
+        .or_else(|| inputs.sequence.map(|s| s.name()))
+        .unwrap_or_else(|| "sixdope run".into());
+
+    let mut h = String::new();
+    let _ = write!(
+        h,
+        "<!DOCTYPE html><html><head><meta charset=\"utf-8\"><title>sixdope report: {t}</title><style>\
+         body{{font-family:sans-serif;margin:20px;color:#222}} table{{border-collapse:collapse}} \
+         td,th{{border:1px solid #ccc;padding:3px 8px;text-align:left}} .sheet{{display:flex;flex-wrap:wrap;gap:6px}} \
+         figure{{margin:0}} figcaption{{font-size:11px;color:#555}} .charts{{display:flex;flex-wrap:wrap;gap:10px}}\
+         </style></head><body><h1>sixdope report: {t}</h1>",
+        t = html_escape(&title)
+    );
+
+    // Summary.
+    h.push_str("<h2>Summary</h2><table id=\"summary\">");
+    if let Some(obj) = summary.as_object() {
+        for (k, v) in obj {
+            if v.is_object() || v.is_array() {
+                continue;
+            }
+            let _ = write!(
+                h,
+                "<tr><th>{}</th><td data-key=\"{}\">{}</td></tr>",
+                html_escape(k),
+                html_escape(k),
+                html_escape(&v.to_string())
+            );
+        }
+    }
+    if let Some(e) = inputs.evaluation {
+        for (k, v) in [
+            ("ADD AUC (%)", format!("{:.2}", e.add_auc)),
+            ("ADD-S AUC (%)", format!("{:.2}", e.adds_auc)),
+            ("mean ADD (cm)", format!("{:.3}", e.add_mean_m * 100.0)),
+            ("mean ADD-S (cm)", format!("{:.3}", e.adds_mean_m * 100.0)),
+            ("GT frames", e.frames.to_string()),
+            ("frames without prediction", e.missing.to_string()),
+        ] {
+            let _ = write!(h, "<tr><th>{k}</th><td class=\"metric\">{v}</td></tr>");
+        }
+    }
+    h.push_str("</table>");
+
+    // Contact sheet.
+    if let Some(seq) = inputs.sequence {
+        let n = seq.len();
+        let want = inputs.thumbnails.max(1).min(n.max(1));
+        let keyframes: std::collections::HashSet<&str> = records
+            .iter()
+            .filter(|r| r.keyframe)
+            .map(|r| r.stem.as_str())
+            .collect();
+        let status: HashMap<&str, &str> = records
+            .iter()
+            .map(|r| (r.stem.as_str(), r.status.as_str()))
+            .collect();
+        h.push_str("<h2>Frames</h2><p>Mask tinted green, estimated pose drawn as axes (x red, y green, z blue).</p><div class=\"sheet\">");
+        for k in 0..want {
+            let i = if want == 1 { 0 } else { k * (n - 1) / (want - 1) };
+            let Some(stem) = seq.stem(i).map(str::to_string) else {
+                continue;
+            };
+            let frame = match seq.frame(i) {
+                Ok(f) => f,
+                Err(e) => {
+                    let _ = write!(
+                        h,
+                        "<figure><figcaption>{}: {}</figcaption></figure>",
+                        html_escape(&stem),
+                        html_escape(&e.to_string())
+                    );
+                    continue;
+                }
+            };
+            let png = draw::overlay_png(&frame, poses.get(&stem), inputs.axis_length_m, 2)?;
+            let _ = write!(
+                h,
+                "<figure><img class=\"thumb\" src=\"data:image/png;base64,{}\"><figcaption>#{i} {} {}{}</figcaption></figure>",
+                draw::base64(&png),
+                html_escape(&stem),
+                status.get(stem.as_str()).copied().unwrap_or("no record"),
+                if keyframes.contains(stem.as_str()) { " (keyframe)" } else { "" },
+            );
+        }
+        h.push_str("</div>");
+    }
+
+    // Pose curves.
+    let ordered: Vec<(usize, &FrameRecord, Option<&ObjectInCamera>)> = records
+        .iter()
+        .enumerate()
+        .map(|(i, r)| (i, r, poses.get(&r.stem)))
+        .collect();
+    h.push_str("<h2>Pose over time</h2><div class=\"charts\">");
+    let comp = |f: &dyn Fn(&ObjectInCamera) -> f64| -> Vec<(f64, f64)> {
+        ordered
+            .iter()
+            .map(|(i, _, p)| (*i as f64, p.map(|p| f(p)).unwrap_or(f64::NAN)))
+            .collect()
+    };
+    let colors = ["#d62728", "#2ca02c", "#1f77b4"];
+    let t_series = (0..3)
+        .map(|a| Series {
+            label: ["x", "y", "z"][a].into(),
+            color: colors[a],
+            points: comp(&|p| p.translation()[a] * 100.0),
+        })
+        .collect();
+    h.push_str(
+        &LinePlot {
+            title: "Object translation in camera".into(),
+            x_label: "frame".into(),
+            y_label: "cm".into(),
+            series: t_series,
+            y_range: None,
+        }
+        .to_svg(),
+    );
+    let r_series = (0..3)
+        .map(|a| Series {
+            label: ["rx", "ry", "rz"][a].into(),
+            color: colors[a],
+            points: comp(&|p| so3::log(&p.se3().rotation)[a].to_degrees()),
+        })
+        .collect();
+    h.push_str(
+        &LinePlot {
+            title: "Object rotation in camera (axis-angle)".into(),
+            x_label: "frame".into(),
+            y_label: "degrees".into(),
+            series: r_series,
+            y_range: None,
+        }
+        .to_svg(),
+    );
+    h.push_str("</div>");
+
+    // Errors against ground truth (after the model-free alignment at the first common frame).
+    if let Some(gt) = inputs.ground_truth {
+        let gt_map: HashMap<&str, &ObjectInCamera> =
+            gt.iter().map(|(s, p)| (s.as_str(), p)).collect();
+        let reference = records.iter().find_map(|r| {
+            Some((poses.get(&r.stem)?, *gt_map.get(r.stem.as_str())?))
+        });
+        if let Some((p0, g0)) = reference {
+            let align = p0.inverse() * *g0;
+            let mut te = Vec::new();
+            let mut re = Vec::new();
+            for (i, r) in records.iter().enumerate() {
+                let (Some(p), Some(g)) = (poses.get(&r.stem), gt_map.get(r.stem.as_str())) else {
+                    te.push((i as f64, f64::NAN));
+                    re.push((i as f64, f64::NAN));
+                    continue;
+                };
+                let a = *p * align;
+                te.push((i as f64, (a.translation() - g.translation()).norm() * 100.0));
+                re.push((
+                    i as f64,
+                    so3::angle_between(&a.se3().rotation, &g.se3().rotation).to_degrees(),
+                ));
+            }
+            h.push_str("<h2>Errors against ground truth</h2><div class=\"charts\">");
+            for (title, unit, pts, c) in [
+                ("Translation error", "cm", te, "#d62728"),
+                ("Rotation error", "degrees", re, "#1f77b4"),
+            ] {
+                h.push_str(
+                    &LinePlot {
+                        title: title.into(),
+                        x_label: "frame".into(),
+                        y_label: unit.into(),
+                        series: vec![Series {
+                            label: title.split(' ').next().unwrap_or(title).into(),
+                            color: c,
+                            points: pts,
+                        }],
+                        y_range: None,
+                    }
+                    .to_svg(),
+                );
+            }
+            h.push_str("</div>");
+        }
+    }
+
+    // Accuracy-threshold curves.
+    if let Some(e) = inputs.evaluation {
+        let curve = |f: &dyn Fn(&sixdope_eval::FrameError) -> Option<f64>| -> Vec<(f64, f64)> {
+            let n = e.per_frame.len().max(1) as f64;
+            (0..=100)
+                .map(|mm| {
+                    let t = mm as f64 / 1000.0;
+                    let ok = e.per_frame.iter().filter(|fe| f(fe).is_some_and(|v| v < t)).count();
+                    (mm as f64 / 10.0, 100.0 * ok as f64 / n)
+                })
+                .collect()
+        };
+        h.push_str("<h2>Accuracy–threshold curves</h2><div class=\"charts\">");
+        h.push_str(
+            &LinePlot {
+                title: format!(
+                    "ADD (AUC {:.2}) and ADD-S (AUC {:.2})",
+                    e.add_auc, e.adds_auc
+                ),
+                x_label: "threshold (cm)".into(),
+                y_label: "frames under threshold (%)".into(),
+                series: vec![
+                    Series {
+                        label: "ADD".into(),
+                        color: "#d62728",
+                        points: curve(&|fe| fe.add_m),
+                    },
+                    Series {
+                        label: "ADD-S".into(),
+                        color: "#1f77b4",
+                        points: curve(&|fe| fe.adds_m),
+                    },
+                ],
+                y_range: Some((0.0, 100.0)),
+            }
+            .to_svg(),
+        );
+        h.push_str("</div>");
+    }
+
+    // Timing.
+    let ms: Vec<f64> = records.iter().map(|r| r.ms).collect();
+    if !ms.is_empty() {
+        h.push_str("<h2>Timing</h2><div class=\"charts\">");
+        h.push_str(&svg::histogram_svg(
+            "Processing time per frame",
+            "milliseconds",
+            &ms,
+            30,
+        ));
+        h.push_str("</div>");
+    }
+
+    // Keyframes.
+    let kfs: Vec<&str> = records
+        .iter()
+        .filter(|r| r.keyframe)
+        .map(|r| r.stem.as_str())
+        .collect();
+    let _ = write!(
+        h,
+        "<h2>Keyframes</h2><p id=\"keyframes\">{} keyframes: {}</p>",
+        kfs.len(),
+        html_escape(&kfs.join(", "))
+    );
+
+    h.push_str("</body></html>\n");
+    let path = out.join("report.html");
+    std::fs::write(&path, h).with_context(|| format!("cannot write {}", path.display()))?;
+    Ok(path)
+}
