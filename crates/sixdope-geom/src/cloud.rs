@@ -57,7 +57,7 @@ pub fn normal_map(vertices: &Image<Option<Vec3>>, max_jump: f64) -> Image<Option
         };
         let n = dx.cross(&dy);
         let len = n.norm();
-        if !(len > 0.0) {
+        if len.is_nan() || len <= 0.0 {
             return None;
         }
         let n = n / len;

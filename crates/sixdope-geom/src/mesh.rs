@@ -116,7 +116,7 @@ impl TriMesh {
             acc += self.face_area(i);
             cdf.push(acc);
         }
-        if !(acc > 0.0) {
+        if acc.is_nan() || acc <= 0.0 {
             return Err(GeomError::Empty("mesh has no area to sample".into()));
         }
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
