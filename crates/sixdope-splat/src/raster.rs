@@ -98,8 +98,6 @@ fn tile_range(p: &Projected) -> (usize, usize, usize, usize) {
 
 /// Everything the per-pixel math derives from one splat at one pixel.
 struct Hit {
-    hu: [f64; 3],
-    hv: [f64; 3],
     cz: f64,
     u: f64,
     v: f64,
@@ -122,31 +120,46 @@ fn cross(a: &[f64; 3], b: &[f64; 3]) -> [f64; 3] {
     ]
 }
 
-/// Evaluates splat `s` at pixel `(x, y)`; `None` when it does not contribute (outside its box,
-/// ray parallel to the splat, or alpha below 1/255).
+/// The part of the per-pixel math that is constant along an image row: with
+/// `h_v = p_y M_row2 - M_row1` fixed, `h_u x h_v = p_x (M_row2 x h_v) - (M_row0 x h_v)`.
+struct Row {
+    py: f64,
+    hv: [f64; 3],
+    a: [f64; 3],
+    b: [f64; 3],
+    dy2: f64,
+}
+
 #[inline(always)]
-fn hit(s: &Projected, x: usize, y: usize) -> Option<Hit> {
-    let [bx0, by0, bx1, by1] = s.bbox;
-    let (xu, yu) = (x as u32, y as u32);
-    if xu < bx0 || xu > bx1 || yu < by0 || yu > by1 {
-        return None;
-    }
-    let px = x as f64 + 0.5;
-    let py = y as f64 + 0.5;
+fn row(s: &Projected, y: usize) -> Row {
     let m = &s.m;
-    let d2 = {
-        let dx = s.mean2d[0] - px;
-        let dy = s.mean2d[1] - py;
-        2.0 * (dx * dx + dy * dy)
-    };
-    let hu = [px * m[6] - m[0], px * m[7] - m[1], px * m[8] - m[2]];
+    let py = y as f64 + 0.5;
     let hv = [py * m[6] - m[3], py * m[7] - m[4], py * m[8] - m[5]];
-    let c = cross(&hu, &hv);
-    if c[2] == 0.0 {
+    let a = cross(&[m[6], m[7], m[8]], &hv);
+    let b = cross(&[m[0], m[1], m[2]], &hv);
+    let dy = s.mean2d[1] - py;
+    Row {
+        py,
+        hv,
+        a,
+        b,
+        dy2: dy * dy,
+    }
+}
+
+/// Evaluates splat `s` at the pixel of column `x` on row `r`; `None` when it does not
+/// contribute (ray parallel to the splat, or alpha below 1/255).
+#[inline(always)]
+fn hit(s: &Projected, r: &Row, x: usize) -> Option<Hit> {
+    let px = x as f64 + 0.5;
+    let dx = s.mean2d[0] - px;
+    let d2 = 2.0 * (dx * dx + r.dy2);
+    let cz = px * r.a[2] - r.b[2];
+    if cz == 0.0 {
         return None;
     }
-    let u = c[0] / c[2];
-    let v = c[1] / c[2];
+    let u = (px * r.a[0] - r.b[0]) / cz;
+    let v = (px * r.a[1] - r.b[1]) / cz;
     let g3 = u * u + v * v;
     let use_3d = g3 <= d2;
     let mm = if use_3d { g3 } else { d2 };
@@ -159,10 +172,9 @@ fn hit(s: &Projected, x: usize, y: usize) -> Option<Hit> {
     if alpha < MIN_ALPHA {
         return None;
     }
+    let m = &s.m;
     Some(Hit {
-        hu,
-        hv,
-        cz: c[2],
+        cz,
         u,
         v,
         use_3d,
@@ -188,6 +200,27 @@ pub(crate) struct PixelOut {
     pub median_idx: u32,
 }
 
+/// Intersection of a splat's box with a tile rectangle, inclusive; `None` if empty.
+#[inline(always)]
+fn clip(
+    s: &Projected,
+    x0: usize,
+    y0: usize,
+    x1: usize,
+    y1: usize,
+) -> Option<(usize, usize, usize, usize)> {
+    let [bx0, by0, bx1, by1] = s.bbox;
+    let xa = x0.max(bx0 as usize);
+    let xb = (x1 - 1).min(bx1 as usize);
+    let ya = y0.max(by0 as usize);
+    let yb = (y1 - 1).min(by1 as usize);
+    if xa > xb || ya > yb {
+        None
+    } else {
+        Some((xa, xb, ya, yb))
+    }
+}
+
 /// Forward pass of all tiles; returns per-tile pixel results (row-major within the tile).
 pub(crate) fn forward(proj: &[Projected], tiles: &Tiles) -> Vec<Vec<PixelOut>> {
     (0..tiles.n_tiles())
@@ -195,55 +228,97 @@ pub(crate) fn forward(proj: &[Projected], tiles: &Tiles) -> Vec<Vec<PixelOut>> {
         .map(|t| {
             let (x0, y0, x1, y1) = tiles.rect(t);
             let list = &tiles.entries[tiles.offsets[t]..tiles.offsets[t + 1]];
-            let mut out = Vec::with_capacity((x1 - x0) * (y1 - y0));
-            for y in y0..y1 {
-                for x in x0..x1 {
-                    out.push(forward_pixel(proj, list, x, y));
-                }
-            }
-            out
+            forward_tile(proj, list, x0, y0, x1, y1)
         })
         .collect()
 }
 
-fn forward_pixel(proj: &[Projected], list: &[u32], x: usize, y: usize) -> PixelOut {
-    let mut o = PixelOut {
-        median_idx: u32::MAX,
-        ..Default::default()
-    };
-    let mut t = 1.0f64;
-    let mut acc_w = 0.0f64;
-    let mut acc_wz = 0.0f64;
-    for (j, &e) in list.iter().enumerate() {
-        let s = &proj[e as usize];
-        let Some(h) = hit(s, x, y) else { continue };
-        let next_t = t * (1.0 - h.alpha);
-        if next_t < MIN_TRANSMITTANCE {
-            o.count = j as u32;
-            return finish(o, t);
-        }
-        let w = h.alpha * t;
-        for k in 0..3 {
-            o.color[k] += w * s.color[k];
-            o.normal[k] += w * s.normal[k];
-        }
-        o.depth += w * h.z;
-        o.dist += 2.0 * w * (h.z * acc_w - acc_wz);
-        acc_w += w;
-        acc_wz += w * h.z;
-        if t > 0.5 {
-            o.median = h.z;
-            o.median_idx = j as u32;
-        }
-        t = next_t;
-    }
-    o.count = list.len() as u32;
-    finish(o, t)
+/// Running state of one pixel in the forward pass.
+#[derive(Clone, Copy)]
+struct FwdState {
+    t: f64,
+    acc_w: f64,
+    acc_wz: f64,
+    done: bool,
 }
 
-fn finish(mut o: PixelOut, t: f64) -> PixelOut {
-    o.alpha = 1.0 - t;
-    o
+/// Splat-major loop over one tile: splats in depth order, each over the pixels of its box, so a
+/// pixel sees its splats in the same order as a per-pixel loop would.
+fn forward_tile(
+    proj: &[Projected],
+    list: &[u32],
+    x0: usize,
+    y0: usize,
+    x1: usize,
+    y1: usize,
+) -> Vec<PixelOut> {
+    let tw = x1 - x0;
+    let n = tw * (y1 - y0);
+    let mut out = vec![
+        PixelOut {
+            median_idx: u32::MAX,
+            count: list.len() as u32,
+            ..Default::default()
+        };
+        n
+    ];
+    let mut st = vec![
+        FwdState {
+            t: 1.0,
+            acc_w: 0.0,
+            acc_wz: 0.0,
+            done: false,
+        };
+        n
+    ];
+    let mut remaining = n;
+    for (j, &e) in list.iter().enumerate() {
+        if remaining == 0 {
+            break;
+        }
+        let s = &proj[e as usize];
+        let Some((xa, xb, ya, yb)) = clip(s, x0, y0, x1, y1) else {
+            continue;
+        };
+        for y in ya..=yb {
+            let r = row(s, y);
+            let base = (y - y0) * tw;
+            for x in xa..=xb {
+                let p = base + x - x0;
+                let ps = &mut st[p];
+                if ps.done {
+                    continue;
+                }
+                let Some(h) = hit(s, &r, x) else { continue };
+                let next_t = ps.t * (1.0 - h.alpha);
+                let o = &mut out[p];
+                if next_t < MIN_TRANSMITTANCE {
+                    ps.done = true;
+                    remaining -= 1;
+                    o.count = j as u32;
+                    continue;
+                }
+                let w = h.alpha * ps.t;
+                for k in 0..3 {
+                    o.color[k] += w * s.color[k];
+                    o.normal[k] += w * s.normal[k];
+                }
+                o.depth += w * h.z;
+                o.dist += 2.0 * w * (h.z * ps.acc_w - ps.acc_wz);
+                ps.acc_w += w;
+                ps.acc_wz += w * h.z;
+                if ps.t > 0.5 {
+                    o.median = h.z;
+                    o.median_idx = j as u32;
+                }
+                ps.t = next_t;
+            }
+        }
+    }
+    for (o, ps) in out.iter_mut().zip(&st) {
+        o.alpha = 1.0 - ps.t;
+    }
+    out
 }
 
 /// Upstream gradient of one pixel.
@@ -268,114 +343,151 @@ where
         .map(|t| {
             let (x0, y0, x1, y1) = tiles.rect(t);
             let list = &tiles.entries[tiles.offsets[t]..tiles.offsets[t + 1]];
-            let mut grads = vec![ProjGrad::default(); list.len()];
-            for y in y0..y1 {
-                for x in x0..x1 {
-                    let (po, pg) = pix(x, y);
-                    backward_pixel(proj, list, x, y, &po, &pg, &mut grads);
-                }
-            }
-            grads
+            backward_tile(proj, list, x0, y0, x1, y1, &pix)
         })
         .collect()
 }
 
-fn backward_pixel(
+/// Running state and constants of one pixel in the backward pass.
+#[derive(Clone, Copy)]
+struct BwdState {
+    out: PixelOut,
+    g: PixelGrad,
+    phi_total: f64,
+    t: f64,
+    phi_pre: f64,
+    acc_w: f64,
+    acc_wz: f64,
+    e_pre: f64,
+}
+
+#[inline(always)]
+fn dot3(a: &[f64; 3], b: &[f64; 3]) -> f64 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+
+/// Splat-major backward over one tile, front to back like the forward pass: the suffix sums a
+/// compositing weight's gradient needs are the final outputs minus running prefix sums.
+fn backward_tile<F>(
     proj: &[Projected],
     list: &[u32],
-    x: usize,
-    y: usize,
-    out: &PixelOut,
-    g: &PixelGrad,
-    grads: &mut [ProjGrad],
-) {
-    let count = out.count as usize;
-    if count == 0 {
-        return;
+    x0: usize,
+    y0: usize,
+    x1: usize,
+    y1: usize,
+    pix: &F,
+) -> Vec<ProjGrad>
+where
+    F: Fn(usize, usize) -> (PixelOut, PixelGrad),
+{
+    let tw = x1 - x0;
+    let mut st = Vec::with_capacity(tw * (y1 - y0));
+    let mut max_count = 0usize;
+    for y in y0..y1 {
+        for x in x0..x1 {
+            let (out, g) = pix(x, y);
+            let phi_total = dot3(&g.color, &out.color)
+                + g.alpha * out.alpha
+                + g.depth * out.depth
+                + dot3(&g.normal, &out.normal);
+            max_count = max_count.max(out.count as usize);
+            st.push(BwdState {
+                out,
+                g,
+                phi_total,
+                t: 1.0,
+                phi_pre: 0.0,
+                acc_w: 0.0,
+                acc_wz: 0.0,
+                e_pre: 0.0,
+            });
+        }
     }
-    let px = x as f64 + 0.5;
-    let py = y as f64 + 0.5;
-    // Total of the linear outputs weighted by their upstream gradients.
-    let dot3 = |a: &[f64; 3], b: &[f64; 3]| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
-    let phi_total = dot3(&g.color, &out.color)
-        + g.alpha * out.alpha
-        + g.depth * out.depth
-        + dot3(&g.normal, &out.normal);
-    let with_dist = g.dist != 0.0;
-    let (a_tot, d_tot, e_tot) = (out.alpha, out.depth, 2.0 * out.dist);
-    let mut t = 1.0f64;
-    let mut phi_pre = 0.0f64;
-    let mut acc_w = 0.0f64;
-    let mut acc_wz = 0.0f64;
-    let mut e_pre = 0.0f64;
-    for (j, &e) in list[..count].iter().enumerate() {
+    let mut grads = vec![ProjGrad::default(); list.len()];
+    for (j, &e) in list[..max_count.min(list.len())].iter().enumerate() {
         let s = &proj[e as usize];
-        let Some(h) = hit(s, x, y) else { continue };
-        let w = h.alpha * t;
-        let one_m = 1.0 - h.alpha;
-        let phi = dot3(&g.color, &s.color) + g.alpha + g.depth * h.z + dot3(&g.normal, &s.normal);
-        phi_pre += w * phi;
-        let mut g_alpha = t * phi - (phi_total - phi_pre) / one_m;
-        let mut g_z = w * g.depth;
-        if with_dist {
-            let a_after = a_tot - acc_w - w;
-            let d_after = d_tot - acc_wz - w * h.z;
-            let e_m = 2.0 * (h.z * acc_w - acc_wz) + 2.0 * (d_after - h.z * a_after);
-            e_pre += e_m * w;
-            g_alpha += g.dist * (e_m * t - (e_tot - e_pre) / one_m);
-            g_z += g.dist * 2.0 * w * (acc_w - a_after);
-        }
-        if j as u32 == out.median_idx {
-            g_z += g.median;
-        }
-        acc_w += w;
-        acc_wz += w * h.z;
-        t *= one_m;
-
-        let pg = &mut grads[j];
-        for k in 0..3 {
-            pg.color[k] += w * g.color[k];
-            pg.normal[k] += w * g.normal[k];
-        }
-        // alpha = min(0.99, o G): no gradient through the cap.
-        let (g_o, g_m) = if h.raw_alpha <= MAX_ALPHA {
-            (g_alpha * h.gauss, -0.5 * g_alpha * h.raw_alpha)
-        } else {
-            (0.0, 0.0)
+        let Some((xa, xb, ya, yb)) = clip(s, x0, y0, x1, y1) else {
+            continue;
         };
-        pg.opacity += g_o;
         let m = &s.m;
-        // z = M20 u + M21 v + M22.
-        let mut g_u = g_z * m[6];
-        let mut g_v = g_z * m[7];
-        let mut gm = [0.0f64; 9];
-        gm[6] += g_z * h.u;
-        gm[7] += g_z * h.v;
-        gm[8] += g_z;
-        if h.use_3d {
-            g_u += g_m * 2.0 * h.u;
-            g_v += g_m * 2.0 * h.v;
-        } else {
-            // m = 2 |pi - p|^2, pi = (M02 / M22, M12 / M22).
-            let gpx = g_m * 4.0 * (s.mean2d[0] - px);
-            let gpy = g_m * 4.0 * (s.mean2d[1] - py);
-            gm[2] += gpx / m[8];
-            gm[5] += gpy / m[8];
-            gm[8] -= (gpx * s.mean2d[0] + gpy * s.mean2d[1]) / m[8];
+        let mut acc = ProjGrad::default();
+        for y in ya..=yb {
+            let r = row(s, y);
+            let py = r.py;
+            let base = (y - y0) * tw;
+            for x in xa..=xb {
+                let ps = &mut st[base + x - x0];
+                if j >= ps.out.count as usize {
+                    continue;
+                }
+                let Some(h) = hit(s, &r, x) else { continue };
+                let px = x as f64 + 0.5;
+                let g = &ps.g;
+                let w = h.alpha * ps.t;
+                let one_m = 1.0 - h.alpha;
+                let phi =
+                    dot3(&g.color, &s.color) + g.alpha + g.depth * h.z + dot3(&g.normal, &s.normal);
+                ps.phi_pre += w * phi;
+                let mut g_alpha = ps.t * phi - (ps.phi_total - ps.phi_pre) / one_m;
+                let mut g_z = w * g.depth;
+                if g.dist != 0.0 {
+                    let a_after = ps.out.alpha - ps.acc_w - w;
+                    let d_after = ps.out.depth - ps.acc_wz - w * h.z;
+                    let e_m = 2.0 * (h.z * ps.acc_w - ps.acc_wz) + 2.0 * (d_after - h.z * a_after);
+                    ps.e_pre += e_m * w;
+                    g_alpha += g.dist * (e_m * ps.t - (2.0 * ps.out.dist - ps.e_pre) / one_m);
+                    g_z += g.dist * 2.0 * w * (ps.acc_w - a_after);
+                }
+                if j as u32 == ps.out.median_idx {
+                    g_z += g.median;
+                }
+                ps.acc_w += w;
+                ps.acc_wz += w * h.z;
+                ps.t *= one_m;
+
+                for k in 0..3 {
+                    acc.color[k] += w * g.color[k];
+                    acc.normal[k] += w * g.normal[k];
+                }
+                // alpha = min(0.99, o G): no gradient through the cap.
+                let (g_o, g_m) = if h.raw_alpha <= MAX_ALPHA {
+                    (g_alpha * h.gauss, -0.5 * g_alpha * h.raw_alpha)
+                } else {
+                    (0.0, 0.0)
+                };
+                acc.opacity += g_o;
+                // z = M20 u + M21 v + M22.
+                let mut g_u = g_z * m[6];
+                let mut g_v = g_z * m[7];
+                acc.m[6] += g_z * h.u;
+                acc.m[7] += g_z * h.v;
+                acc.m[8] += g_z;
+                if h.use_3d {
+                    g_u += g_m * 2.0 * h.u;
+                    g_v += g_m * 2.0 * h.v;
+                } else {
+                    // m = 2 |pi - p|^2, pi = (M02 / M22, M12 / M22).
+                    let gpx = g_m * 4.0 * (s.mean2d[0] - px);
+                    let gpy = g_m * 4.0 * (s.mean2d[1] - py);
+                    acc.m[2] += gpx / m[8];
+                    acc.m[5] += gpy / m[8];
+                    acc.m[8] -= (gpx * s.mean2d[0] + gpy * s.mean2d[1]) / m[8];
+                }
+                // (u, v) = c.xy / c.z, c = h_u x h_v.
+                let gc = [g_u / h.cz, g_v / h.cz, -(g_u * h.u + g_v * h.v) / h.cz];
+                let hu = [px * m[6] - m[0], px * m[7] - m[1], px * m[8] - m[2]];
+                let g_hu = cross(&r.hv, &gc);
+                let g_hv = cross(&gc, &hu);
+                for k in 0..3 {
+                    acc.m[k] -= g_hu[k];
+                    acc.m[3 + k] -= g_hv[k];
+                    acc.m[6 + k] += px * g_hu[k] + py * g_hv[k];
+                }
+            }
         }
-        // (u, v) = c.xy / c.z, c = h_u x h_v.
-        let gc = [g_u / h.cz, g_v / h.cz, -(g_u * h.u + g_v * h.v) / h.cz];
-        let g_hu = cross(&h.hv, &gc);
-        let g_hv = cross(&gc, &h.hu);
-        for k in 0..3 {
-            gm[k] -= g_hu[k];
-            gm[3 + k] -= g_hv[k];
-            gm[6 + k] += px * g_hu[k] + py * g_hv[k];
-        }
-        for k in 0..9 {
-            pg.m[k] += gm[k];
-        }
+        grads[j] = acc;
     }
+    grads
 }
 
 /// Reduces per-tile entry gradients to one gradient per projected splat, in a fixed order.

@@ -1,0 +1,47 @@
+//! Criterion timings of forward and forward + backward of the CPU backend on the two scenes of
+//! `common/scenes.rs` (20k splats in a 160x160 ROI; 100k splats at 640x480).
+//!
+//! `cargo bench -p sixdope-splat --bench raster`
+
+#[path = "common/scenes.rs"]
+mod scenes;
+
+use criterion::{Criterion, criterion_group, criterion_main};
+use sixdope_splat::{Backend, CpuBackend};
+
+fn bench(c: &mut Criterion) {
+    for (name, model, cam, g) in [scenes::object_20k_160(), scenes::scene_100k_640()] {
+        let r = CpuBackend.forward(&model, &cam).expect("renders");
+        let cover = r
+            .output
+            .alpha
+            .as_slice()
+            .iter()
+            .filter(|a| **a > 0.5)
+            .count();
+        println!(
+            "{name}: {} visible, {} tile entries, {cover} px with alpha > 0.5, {} threads",
+            r.saved.visible(),
+            r.saved.intersections(),
+            rayon::current_num_threads()
+        );
+        c.bench_function(&format!("{name}_forward"), |b| {
+            b.iter(|| CpuBackend.forward(&model, &cam).expect("renders"))
+        });
+        c.bench_function(&format!("{name}_forward_backward"), |b| {
+            b.iter(|| {
+                let r = CpuBackend.forward(&model, &cam).expect("renders");
+                CpuBackend.backward(&model, &cam, &r, &g).expect("grads")
+            })
+        });
+    }
+}
+
+criterion_group! {
+    name = benches;
+    config = Criterion::default()
+        .sample_size(10)
+        .measurement_time(std::time::Duration::from_secs(4));
+    targets = bench
+}
+criterion_main!(benches);

@@ -1,0 +1,74 @@
+//! Times forward and forward + backward of the two benchmark scenes with a plain loop and
+//! reports wall time and process CPU time per iteration (useful on a loaded machine, where
+//! criterion's wall-clock figures include time spent waiting for a core).
+//!
+//! `cargo run --release -p sixdope-splat --example raster_timing [iterations]`
+
+#[path = "../benches/common/scenes.rs"]
+mod scenes;
+
+use std::time::Instant;
+
+use sixdope_splat::{Backend, CpuBackend};
+
+fn cpu_seconds() -> f64 {
+    // utime + stime of this process from /proc (Linux); 0 elsewhere.
+    let Ok(s) = std::fs::read_to_string("/proc/self/stat") else {
+        return 0.0;
+    };
+    let Some(rest) = s.rsplit(')').next() else {
+        return 0.0;
+    };
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let tick = 100.0;
+    let get = |i: usize| f.get(i).and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0);
+    (get(11) + get(12)) / tick
+}
+
+fn main() {
+    let iters: usize = std::env::args()
+        .nth(1)
+        .and_then(|a| a.parse().ok())
+        .unwrap_or(20);
+    for (name, model, cam, g) in [scenes::object_20k_160(), scenes::scene_100k_640()] {
+        let r = CpuBackend.forward(&model, &cam).expect("renders");
+        let cover = r
+            .output
+            .alpha
+            .as_slice()
+            .iter()
+            .filter(|a| **a > 0.5)
+            .count();
+        let (w, h) = r.output.alpha.size();
+        println!(
+            "{name}: {} of {} splats visible, {} tile entries, {cover} of {} px with alpha > 0.5",
+            r.saved.visible(),
+            model.len(),
+            r.saved.intersections(),
+            w * h
+        );
+        for with_backward in [false, true] {
+            let (t0, c0) = (Instant::now(), cpu_seconds());
+            for _ in 0..iters {
+                let r = CpuBackend.forward(&model, &cam).expect("renders");
+                if with_backward {
+                    std::hint::black_box(CpuBackend.backward(&model, &cam, &r, &g).expect("grads"));
+                }
+                std::hint::black_box(r);
+            }
+            let wall = t0.elapsed().as_secs_f64() / iters as f64;
+            let cpu = (cpu_seconds() - c0) / iters as f64;
+            println!(
+                "  {:<17} wall {:8.2} ms/iter, CPU {:8.2} ms/iter ({} rayon threads)",
+                if with_backward {
+                    "forward+backward"
+                } else {
+                    "forward"
+                },
+                wall * 1e3,
+                cpu * 1e3,
+                rayon::current_num_threads()
+            );
+        }
+    }
+}
