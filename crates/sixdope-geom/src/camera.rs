@@ -75,10 +75,7 @@ impl PinholeCamera {
         if p.z <= 0.0 || !p.z.is_finite() {
             return None;
         }
-        Some([
-            self.fx * p.x / p.z + self.cx,
-            self.fy * p.y / p.z + self.cy,
-        ])
+        Some([self.fx * p.x / p.z + self.cx, self.fy * p.y / p.z + self.cy])
     }
 
     /// Back-projects pixel coordinates `(u, v)` at depth `z` (metres, along the optical axis).

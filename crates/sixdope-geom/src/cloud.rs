@@ -183,9 +183,11 @@ impl PointCloud {
 /// Axis-aligned bounds `(min, max)` of points (`None` when empty).
 pub fn bounds(points: &[Vec3]) -> Option<(Vec3, Vec3)> {
     let first = points.first()?;
-    Some(points.iter().fold((*first, *first), |(lo, hi), p| {
-        (lo.inf(p), hi.sup(p))
-    }))
+    Some(
+        points
+            .iter()
+            .fold((*first, *first), |(lo, hi), p| (lo.inf(p), hi.sup(p))),
+    )
 }
 
 #[cfg(test)]

@@ -37,7 +37,11 @@ impl TriMesh {
                 "face {f:?} indexes past the {n} vertices"
             )));
         }
-        if self.vertices.iter().any(|v| !v.iter().all(|c| c.is_finite())) {
+        if self
+            .vertices
+            .iter()
+            .any(|v| !v.iter().all(|c| c.is_finite()))
+        {
             return Err(GeomError::Empty("mesh has a non-finite vertex".into()));
         }
         if !self.vertex_colors.is_empty() && self.vertex_colors.len() != self.vertices.len() {

@@ -51,10 +51,14 @@ impl Se3 {
         }
         let last = [m[(3, 0)], m[(3, 1)], m[(3, 2)], m[(3, 3)]];
         if last[0].abs() > 1e-6 || last[1].abs() > 1e-6 || last[2].abs() > 1e-6 {
-            return Err(GeomError::NotRigid(format!("last row {last:?} is not 0 0 0 1")));
+            return Err(GeomError::NotRigid(format!(
+                "last row {last:?} is not 0 0 0 1"
+            )));
         }
         if (last[3] - 1.0).abs() > 1e-6 {
-            return Err(GeomError::NotRigid(format!("last row {last:?} is not 0 0 0 1")));
+            return Err(GeomError::NotRigid(format!(
+                "last row {last:?} is not 0 0 0 1"
+            )));
         }
         let r: Mat3 = m.fixed_view::<3, 3>(0, 0).into_owned();
         let err = (r.transpose() * r - Mat3::identity()).norm();
@@ -152,7 +156,8 @@ impl Se3 {
 
     /// `true` when every entry is finite.
     pub fn is_finite(&self) -> bool {
-        self.rotation.iter().all(|v| v.is_finite()) && self.translation.iter().all(|v| v.is_finite())
+        self.rotation.iter().all(|v| v.is_finite())
+            && self.translation.iter().all(|v| v.is_finite())
     }
 }
 

@@ -80,10 +80,11 @@ pub fn write_report(inputs: &ReportInputs<'_>) -> anyhow::Result<PathBuf> {
         Err(_) => serde_json::Value::Object(Default::default()),
     };
     let records = read_records(&out.join("track.jsonl")).unwrap_or_default();
-    let poses: HashMap<String, ObjectInCamera> = match sixdope_io::pose::read_pose_dir(&out.join("poses")) {
-        Ok(v) => v.into_iter().collect(),
-        Err(_) => HashMap::new(),
-    };
+    let poses: HashMap<String, ObjectInCamera> =
+        match sixdope_io::pose::read_pose_dir(&out.join("poses")) {
+            Ok(v) => v.into_iter().collect(),
+            Err(_) => HashMap::new(),
+        };
 
     let title = summary
         .get("sequence")
@@ -148,7 +149,11 @@ pub fn write_report(inputs: &ReportInputs<'_>) -> anyhow::Result<PathBuf> {
             .collect();
         h.push_str("<h2>Frames</h2><p>Mask tinted green, estimated pose drawn as axes (x red, y green, z blue).</p><div class=\"sheet\">");
         for k in 0..want {
-            let i = if want == 1 { 0 } else { k * (n - 1) / (want - 1) };
+            let i = if want == 1 {
+                0
+            } else {
+                k * (n - 1) / (want - 1)
+            };
             let Some(stem) = seq.stem(i).map(str::to_string) else {
                 continue;
             };
@@ -171,7 +176,11 @@ pub fn write_report(inputs: &ReportInputs<'_>) -> anyhow::Result<PathBuf> {
                 draw::base64(&png),
                 html_escape(&stem),
                 status.get(stem.as_str()).copied().unwrap_or("no record"),
-                if keyframes.contains(stem.as_str()) { " (keyframe)" } else { "" },
+                if keyframes.contains(stem.as_str()) {
+                    " (keyframe)"
+                } else {
+                    ""
+                },
             );
         }
         h.push_str("</div>");
@@ -231,9 +240,9 @@ pub fn write_report(inputs: &ReportInputs<'_>) -> anyhow::Result<PathBuf> {
     if let Some(gt) = inputs.ground_truth {
         let gt_map: HashMap<&str, &ObjectInCamera> =
             gt.iter().map(|(s, p)| (s.as_str(), p)).collect();
-        let reference = records.iter().find_map(|r| {
-            Some((poses.get(&r.stem)?, *gt_map.get(r.stem.as_str())?))
-        });
+        let reference = records
+            .iter()
+            .find_map(|r| Some((poses.get(&r.stem)?, *gt_map.get(r.stem.as_str())?)));
         if let Some((p0, g0)) = reference {
             let align = p0.inverse() * *g0;
             let mut te = Vec::new();
@@ -282,7 +291,11 @@ pub fn write_report(inputs: &ReportInputs<'_>) -> anyhow::Result<PathBuf> {
             (0..=100)
                 .map(|mm| {
                     let t = mm as f64 / 1000.0;
-                    let ok = e.per_frame.iter().filter(|fe| f(fe).is_some_and(|v| v < t)).count();
+                    let ok = e
+                        .per_frame
+                        .iter()
+                        .filter(|fe| f(fe).is_some_and(|v| v < t))
+                        .count();
                     (mm as f64 / 10.0, 100.0 * ok as f64 / n)
                 })
                 .collect()
