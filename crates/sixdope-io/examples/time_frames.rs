@@ -5,7 +5,7 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
-use sixdope_io::{OpenOptions, open_sequence};
+use sixdope_io::{OpenOptions, image_io, open_sequence};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut args = std::env::args().skip(1);
@@ -38,5 +38,21 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         ms.get(n / 2).copied().unwrap_or(0.0),
         ms.last().copied().unwrap_or(0.0)
     );
+    // Per-file decode times of the first frames' images, when the folder has rgb/ and depth/.
+    let part = |sub: &str, exts: &[&str], f: &dyn Fn(&std::path::Path) -> bool| {
+        let files = sixdope_io::pose::list_files_with_ext(&dir.join(sub), exts).unwrap_or_default();
+        let k = files.len().min(n);
+        let t = Instant::now();
+        let ok = files.iter().take(k).all(|(_, p)| f(p));
+        if k > 0 && ok {
+            println!(
+                "  {sub}: {:.2} ms per image over {k}",
+                t.elapsed().as_secs_f64() * 1e3 / k as f64
+            );
+        }
+    };
+    part("rgb", &["png", "jpg"], &|p| image_io::read_rgb(p).is_ok());
+    part("depth", &["png"], &|p| image_io::read_depth_mm(p).is_ok());
+    part("masks", &["png"], &|p| image_io::read_mask(p).is_ok());
     Ok(())
 }

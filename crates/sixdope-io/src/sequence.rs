@@ -101,9 +101,15 @@ pub struct OpenOptions {
     pub format: Option<Format>,
     /// Object to track, for multi-object layouts (YCB-V object name, BOP object id).
     pub object: Option<String>,
-    /// Mask folder to use instead of the layout's default.
+    /// Mask folder to use instead of the layout's default (`masks/`, `gt_mask/`, YCB-V
+    /// `masks/<object>/`, BOP `mask_visib/`). A relative path that does not exist as given is
+    /// looked up inside the sequence folder (`masks_first_frame` works). A folder holding a
+    /// single image is a first-frame mask: frame 0 gets it, the other frames none.
     pub masks_dir: Option<PathBuf>,
-    /// Ground-truth pose folder to use instead of the layout's default.
+    /// Ground-truth pose folder (one 4x4 object-in-camera file per frame stem) to use instead of
+    /// the layout's default (`annotated_poses/` or the one `poses*` folder, YCB-V
+    /// `annotated_poses/<object>/`, HO3D meta, BOP `scene_gt.json`); resolved like `masks_dir`.
+    /// It must hold exactly one pose per colour image, or opening fails naming the stem.
     pub poses_dir: Option<PathBuf>,
 }
 
