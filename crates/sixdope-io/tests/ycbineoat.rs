@@ -377,9 +377,13 @@ fn mustard0_real_sequence() {
         masks_dir: Some(PathBuf::from("masks_first_frame")),
         ..opts
     };
-    let seq = open_sequence(&dir, &live).unwrap();
-    assert!(seq.frame(0).unwrap().mask.is_some());
-    assert!(seq.frame(1).unwrap().mask.is_none());
+    let live_seq = open_sequence(&dir, &live).unwrap();
+    let real = live_seq.frame(0).unwrap().mask.unwrap();
+    assert!(live_seq.frame(1).unwrap().mask.is_none());
+    // The data README: the rendered masks/ have IoU 0.915 with the real first-frame mask.
+    let rendered = seq.frame(0).unwrap().mask.unwrap();
+    let iou = real.iou(&rendered);
+    assert!((iou - 0.915).abs() < 0.01, "IoU {iou}");
 }
 
 #[test]
