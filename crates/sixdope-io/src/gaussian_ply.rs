@@ -1,1 +1,421 @@
-//! Gaussian splats in the standard 2DGS PLY layout (to come).
+//! Gaussian splats in the standard 2DGS PLY layout, so that models open in common splat viewers:
+//! one `vertex` element with the float32 properties
+//! `x y z nx ny nz f_dc_0 f_dc_1 f_dc_2 opacity scale_0 scale_1 rot_0 rot_1 rot_2 rot_3`, binary
+//! little-endian. Opacity is stored as a logit, scales as natural logs (metres), the rotation as
+//! a quaternion `(w, x, y, z)`; `f_dc_*` are degree-0 SH colour coefficients.
+//!
+//! This crate does not depend on the rasterizer: [`GaussianPlyData`] is a plain structure of
+//! arrays that `sixdope-splat` users convert to and from their model. Reading accepts the
+//! properties in any order, `float` or `double`, and ignores extra properties (e.g. 3DGS
+//! `f_rest_*` or `scale_2`); a missing property or a non-finite value is an error naming it.
+
+use std::path::Path;
+
+use crate::error::IoError;
+
+/// Properties written, in this order (all float32).
+pub const PROPERTIES: [&str; 16] = [
+    "x", "y", "z", "nx", "ny", "nz", "f_dc_0", "f_dc_1", "f_dc_2", "opacity", "scale_0", "scale_1",
+    "rot_0", "rot_1", "rot_2", "rot_3",
+];
+
+/// Splats as stored in the file (one entry per splat in every array).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct GaussianPlyData {
+    /// Centres `x y z`, metres.
+    pub positions: Vec<[f32; 3]>,
+    /// Normals `nx ny nz` (informative; viewers ignore them, readers may too).
+    pub normals: Vec<[f32; 3]>,
+    /// Degree-0 SH coefficients `f_dc_0..2`.
+    pub f_dc: Vec<[f32; 3]>,
+    /// Opacity logits.
+    pub opacity: Vec<f32>,
+    /// Log scales `scale_0 scale_1` (metres before the log).
+    pub scales: Vec<[f32; 2]>,
+    /// Quaternions `rot_0..3` = `(w, x, y, z)`.
+    pub rotations: Vec<[f32; 4]>,
+}
+
+impl GaussianPlyData {
+    /// Number of splats.
+    pub fn len(&self) -> usize {
+        self.positions.len()
+    }
+
+    /// `true` for no splats.
+    pub fn is_empty(&self) -> bool {
+        self.positions.is_empty()
+    }
+
+    fn check_lengths(&self) -> Result<(), String> {
+        let n = self.positions.len();
+        let lens = [
+            ("normals", self.normals.len()),
+            ("f_dc", self.f_dc.len()),
+            ("opacity", self.opacity.len()),
+            ("scales", self.scales.len()),
+            ("rotations", self.rotations.len()),
+        ];
+        for (name, len) in lens {
+            if len != n {
+                return Err(format!("{name} has {len} entries but positions has {n}"));
+            }
+        }
+        Ok(())
+    }
+
+    /// The 16 values of splat `i` in [`PROPERTIES`] order.
+    fn row(&self, i: usize) -> [f32; 16] {
+        let (p, n, f, s, r) = (
+            self.positions[i],
+            self.normals[i],
+            self.f_dc[i],
+            self.scales[i],
+            self.rotations[i],
+        );
+        [
+            p[0],
+            p[1],
+            p[2],
+            n[0],
+            n[1],
+            n[2],
+            f[0],
+            f[1],
+            f[2],
+            self.opacity[i],
+            s[0],
+            s[1],
+            r[0],
+            r[1],
+            r[2],
+            r[3],
+        ]
+    }
+}
+
+/// Encodes splats as a binary little-endian PLY file (header plus float32 records).
+pub fn encode_gaussian_ply(data: &GaussianPlyData) -> Result<Vec<u8>, String> {
+    data.check_lengths()?;
+    let mut out = Vec::with_capacity(400 + data.len() * 64);
+    out.extend_from_slice(b"ply\nformat binary_little_endian 1.0\n");
+    out.extend_from_slice(b"comment sixdope 2D Gaussian splats (2DGS layout)\n");
+    out.extend_from_slice(format!("element vertex {}\n", data.len()).as_bytes());
+    for p in PROPERTIES {
+        out.extend_from_slice(format!("property float {p}\n").as_bytes());
+    }
+    out.extend_from_slice(b"end_header\n");
+    for i in 0..data.len() {
+        for v in data.row(i) {
+            out.extend_from_slice(&v.to_le_bytes());
+        }
+    }
+    Ok(out)
+}
+
+/// Writes splats to `path` in the 2DGS PLY layout.
+pub fn write_gaussian_ply(path: &Path, data: &GaussianPlyData) -> Result<(), IoError> {
+    let bytes = encode_gaussian_ply(data)
+        .map_err(|r| IoError::Invalid(format!("{}: {r}", path.display())))?;
+    std::fs::write(path, bytes).map_err(|e| IoError::os(path, e))
+}
+
+/// Reads a Gaussian PLY file (see the module docs for what is accepted).
+pub fn read_gaussian_ply(path: &Path) -> Result<GaussianPlyData, IoError> {
+    let bytes = std::fs::read(path).map_err(|e| IoError::os(path, e))?;
+    decode_gaussian_ply(&bytes).map_err(|r| IoError::malformed(path, r))
+}
+
+#[derive(Clone, Copy)]
+enum Scalar {
+    I8,
+    U8,
+    I16,
+    U16,
+    I32,
+    U32,
+    F32,
+    F64,
+}
+
+impl Scalar {
+    fn parse(s: &str) -> Option<Self> {
+        Some(match s {
+            "char" | "int8" => Scalar::I8,
+            "uchar" | "uint8" => Scalar::U8,
+            "short" | "int16" => Scalar::I16,
+            "ushort" | "uint16" => Scalar::U16,
+            "int" | "int32" => Scalar::I32,
+            "uint" | "uint32" => Scalar::U32,
+            "float" | "float32" => Scalar::F32,
+            "double" | "float64" => Scalar::F64,
+            _ => return None,
+        })
+    }
+
+    fn size(self) -> usize {
+        match self {
+            Scalar::I8 | Scalar::U8 => 1,
+            Scalar::I16 | Scalar::U16 => 2,
+            Scalar::I32 | Scalar::U32 | Scalar::F32 => 4,
+            Scalar::F64 => 8,
+        }
+    }
+}
+
+/// Decodes the bytes of a Gaussian PLY file; the error says what is wrong (without the path).
+pub fn decode_gaussian_ply(bytes: &[u8]) -> Result<GaussianPlyData, String> {
+    const END: &[u8] = b"end_header";
+    let end = bytes
+        .windows(END.len())
+        .position(|w| w == END)
+        .ok_or("no `end_header` line: not a PLY file")?;
+    let mut body = end + END.len();
+    // The header ends with "end_header\n" (or "\r\n").
+    if bytes.get(body) == Some(&b'\r') {
+        body += 1;
+    }
+    if bytes.get(body) != Some(&b'\n') {
+        return Err("`end_header` is not followed by a newline".into());
+    }
+    body += 1;
+    let header = std::str::from_utf8(&bytes[..end]).map_err(|_| "header is not text")?;
+    let mut lines = header.lines().map(str::trim);
+    if lines.next() != Some("ply") {
+        return Err("missing `ply` magic line".into());
+    }
+    let mut format_ok = false;
+    let mut count: Option<usize> = None;
+    let mut in_vertex = false;
+    let mut seen_vertex = false;
+    let mut props: Vec<(String, Scalar)> = Vec::new();
+    for line in lines {
+        let tok: Vec<&str> = line.split_whitespace().collect();
+        match tok.as_slice() {
+            [] => {}
+            ["comment", ..] | ["obj_info", ..] => {}
+            ["format", fmt, _ver] => {
+                if *fmt != "binary_little_endian" {
+                    return Err(format!(
+                        "format `{fmt}` is not supported (Gaussian PLY files are binary_little_endian)"
+                    ));
+                }
+                format_ok = true;
+            }
+            ["element", name, n] => {
+                if seen_vertex {
+                    // Elements after the vertices are not needed.
+                    in_vertex = false;
+                    continue;
+                }
+                if *name != "vertex" {
+                    return Err(format!(
+                        "element `{name}` comes before `vertex`; only vertex data is supported"
+                    ));
+                }
+                count = Some(n.parse().map_err(|_| format!("bad vertex count `{n}`"))?);
+                in_vertex = true;
+                seen_vertex = true;
+            }
+            ["property", "list", ..] if in_vertex => {
+                return Err(format!("list property in vertex element: `{line}`"));
+            }
+            ["property", ty, name] if in_vertex => {
+                let s = Scalar::parse(ty).ok_or_else(|| format!("unknown property type `{ty}`"))?;
+                props.push(((*name).to_string(), s));
+            }
+            ["property", ..] => {}
+            _ => return Err(format!("unexpected header line `{line}`")),
+        }
+    }
+    if !format_ok {
+        return Err("missing `format` line".into());
+    }
+    let n = count.ok_or("no `element vertex` in the header")?;
+    let mut offsets = Vec::with_capacity(PROPERTIES.len());
+    for want in PROPERTIES {
+        let mut off = 0;
+        let mut found = None;
+        for (name, ty) in &props {
+            if name == want {
+                found = Some((off, *ty));
+                break;
+            }
+            off += ty.size();
+        }
+        offsets.push(found.ok_or_else(|| format!("missing vertex property `{want}`"))?);
+    }
+    let stride: usize = props.iter().map(|(_, t)| t.size()).sum();
+    let need = n.checked_mul(stride).ok_or("vertex count too large")?;
+    if bytes.len() - body < need {
+        return Err(format!(
+            "truncated: {n} vertices of {stride} bytes need {need} bytes, file has {}",
+            bytes.len() - body
+        ));
+    }
+    let data = &bytes[body..body + need];
+    let read = |rec: &[u8], off: usize, ty: Scalar| -> f64 {
+        let b = &rec[off..off + ty.size()];
+        match ty {
+            Scalar::I8 => b[0] as i8 as f64,
+            Scalar::U8 => b[0] as f64,
+            Scalar::I16 => i16::from_le_bytes([b[0], b[1]]) as f64,
+            Scalar::U16 => u16::from_le_bytes([b[0], b[1]]) as f64,
+            Scalar::I32 => i32::from_le_bytes([b[0], b[1], b[2], b[3]]) as f64,
+            Scalar::U32 => u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as f64,
+            Scalar::F32 => f32::from_le_bytes([b[0], b[1], b[2], b[3]]) as f64,
+            Scalar::F64 => f64::from_le_bytes([b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]]),
+        }
+    };
+    let mut out = GaussianPlyData {
+        positions: Vec::with_capacity(n),
+        normals: Vec::with_capacity(n),
+        f_dc: Vec::with_capacity(n),
+        opacity: Vec::with_capacity(n),
+        scales: Vec::with_capacity(n),
+        rotations: Vec::with_capacity(n),
+    };
+    for (i, rec) in data.chunks_exact(stride.max(1)).take(n).enumerate() {
+        let mut v = [0f32; 16];
+        for (k, &(off, ty)) in offsets.iter().enumerate() {
+            let x = read(rec, off, ty) as f32;
+            if !x.is_finite() {
+                return Err(format!(
+                    "vertex {i}: property `{}` is not finite ({x})",
+                    PROPERTIES[k]
+                ));
+            }
+            v[k] = x;
+        }
+        out.positions.push([v[0], v[1], v[2]]);
+        out.normals.push([v[3], v[4], v[5]]);
+        out.f_dc.push([v[6], v[7], v[8]]);
+        out.opacity.push(v[9]);
+        out.scales.push([v[10], v[11]]);
+        out.rotations.push([v[12], v[13], v[14], v[15]]);
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sample(n: usize) -> GaussianPlyData {
+        let mut d = GaussianPlyData::default();
+        for i in 0..n {
+            let f = i as f32;
+            d.positions.push([f * 0.1, -f, 0.5 + f]);
+            d.normals.push([0.0, 0.0, 1.0]);
+            d.f_dc.push([f * 0.01, 0.2, -0.3]);
+            d.opacity.push(1.5 - f);
+            d.scales.push([-4.0, -5.0 + f * 0.1]);
+            d.rotations.push([1.0, 0.1 * f, 0.0, -0.2]);
+        }
+        d
+    }
+
+    #[test]
+    fn round_trip_through_a_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("splats.ply");
+        let d = sample(7);
+        write_gaussian_ply(&p, &d).unwrap();
+        let bytes = std::fs::read(&p).unwrap();
+        let text = String::from_utf8_lossy(&bytes[..bytes.len().min(600)]);
+        assert!(text.contains("format binary_little_endian 1.0"));
+        assert!(text.contains("element vertex 7"));
+        assert!(text.contains("property float scale_1\nproperty float rot_0"));
+        // 16 float32 per splat after the header.
+        let header_len = bytes
+            .windows(11)
+            .position(|w| w == b"end_header\n")
+            .unwrap()
+            + 11;
+        assert_eq!(bytes.len() - header_len, 7 * 16 * 4);
+        assert_eq!(read_gaussian_ply(&p).unwrap(), d);
+        assert_eq!(
+            read_gaussian_ply(&dir.path().join("none.ply"))
+                .unwrap_err()
+                .to_string(),
+            format!("{} does not exist", dir.path().join("none.ply").display())
+        );
+    }
+
+    /// Builds a file with the given properties (float unless a `double ` prefix) and values.
+    fn custom(props: &[&str], rows: &[Vec<f64>]) -> Vec<u8> {
+        let mut h = format!(
+            "ply\nformat binary_little_endian 1.0\nelement vertex {}\n",
+            rows.len()
+        );
+        for p in props {
+            if let Some(name) = p.strip_prefix("double ") {
+                h += &format!("property double {name}\n");
+            } else {
+                h += &format!("property float {p}\n");
+            }
+        }
+        h += "element face 0\nproperty list uchar int vertex_indices\nend_header\n";
+        let mut b = h.into_bytes();
+        for r in rows {
+            for (p, v) in props.iter().zip(r) {
+                if p.starts_with("double ") {
+                    b.extend_from_slice(&v.to_le_bytes());
+                } else {
+                    b.extend_from_slice(&(*v as f32).to_le_bytes());
+                }
+            }
+        }
+        b
+    }
+
+    #[test]
+    fn accepts_other_orders_doubles_and_extra_properties() {
+        let mut props: Vec<&str> = PROPERTIES.iter().rev().copied().collect();
+        props.insert(3, "f_rest_0");
+        props.insert(0, "double scale_2");
+        props[1] = "double rot_3";
+        let row: Vec<f64> = (0..props.len()).map(|i| i as f64 * 0.5).collect();
+        let d = decode_gaussian_ply(&custom(&props, &[row.clone()])).unwrap();
+        let val = |name: &str| {
+            row[props
+                .iter()
+                .position(|p| p.trim_start_matches("double ") == name)
+                .unwrap()] as f32
+        };
+        assert_eq!(d.rotations[0][3], val("rot_3"));
+        assert_eq!(d.scales[0], [val("scale_0"), val("scale_1")]);
+        assert_eq!(d.positions[0][0], val("x"));
+        assert_eq!(d.opacity[0], val("opacity"));
+    }
+
+    #[test]
+    fn missing_property_nan_and_truncation_are_named() {
+        let props: Vec<&str> = PROPERTIES
+            .iter()
+            .copied()
+            .filter(|p| *p != "scale_1")
+            .collect();
+        let e = decode_gaussian_ply(&custom(&props, &[vec![0.0; 15]])).unwrap_err();
+        assert!(e.contains("missing vertex property `scale_1`"), "{e}");
+        let mut row = vec![0.0; 16];
+        row[9] = f64::NAN;
+        let e = decode_gaussian_ply(&custom(&PROPERTIES, &[vec![0.0; 16], row])).unwrap_err();
+        assert!(e.contains("vertex 1") && e.contains("`opacity`"), "{e}");
+        let mut b = encode_gaussian_ply(&sample(3)).unwrap();
+        b.truncate(b.len() - 5);
+        assert!(decode_gaussian_ply(&b).unwrap_err().contains("truncated"));
+        let ascii = b"ply\nformat ascii 1.0\nelement vertex 0\nend_header\n";
+        assert!(decode_gaussian_ply(ascii).unwrap_err().contains("ascii"));
+        assert!(decode_gaussian_ply(b"hello").is_err());
+        // Through the file API the error names the file and the property.
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("bad.ply");
+        std::fs::write(&p, custom(&props, &[vec![0.0; 15]])).unwrap();
+        let msg = read_gaussian_ply(&p).unwrap_err().to_string();
+        assert!(msg.contains("bad.ply") && msg.contains("scale_1"), "{msg}");
+        let mut d = sample(2);
+        d.opacity.pop();
+        assert!(write_gaussian_ply(&p, &d).is_err());
+    }
+}
