@@ -1,0 +1,59 @@
+//! Throughput of the synthesizer: frames per second of rendering + RealSense noise at 640x480,
+//! for a 16k-face textured YCB mesh when `SIXDOPE_DATA` (or a path argument) gives one, else the
+//! built-in box. Not a test: run with
+//! `cargo run --release -p sixdope-synth --example synth_bench [-- MODEL.obj [FRAMES]]`.
+
+use std::time::Instant;
+
+use sixdope_synth::{ModelSpec, NoiseLevel, SynthConfig, Synthesizer};
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let model = match args.first() {
+        Some(p) => p.clone(),
+        None => match std::env::var("SIXDOPE_DATA") {
+            Ok(d) => format!("{d}/models/003_cracker_box/textured.obj"),
+            Err(_) => "builtin:box".into(),
+        },
+    };
+    let frames: usize = args.get(1).and_then(|s| s.parse().ok()).unwrap_or(120);
+    let model: ModelSpec = model.parse()?;
+    let config = SynthConfig {
+        model,
+        frames,
+        speed_deg: 3.0,
+        noise: NoiseLevel::Realsense,
+        ..Default::default()
+    };
+    let t = Instant::now();
+    let synth = Synthesizer::new(&config)?;
+    let faces = synth.object().mesh.faces.len();
+    println!(
+        "model {} ({} faces, texture {:?}) prepared in {:.2} s; {} threads",
+        config.model,
+        faces,
+        synth.object().mesh.texture.size(),
+        t.elapsed().as_secs_f64(),
+        rayon::current_num_threads()
+    );
+    // Warm up.
+    let _ = synth.frame(0);
+    let t = Instant::now();
+    for i in 0..frames {
+        std::hint::black_box(synth.render_clean(i));
+    }
+    let render_s = t.elapsed().as_secs_f64();
+    let t = Instant::now();
+    for i in 0..frames {
+        std::hint::black_box(synth.frame(i));
+    }
+    let full_s = t.elapsed().as_secs_f64();
+    println!(
+        "640x480, {frames} frames: render only {:.1} frames/s ({:.2} ms/frame); render + realsense noise {:.1} frames/s ({:.2} ms/frame)",
+        frames as f64 / render_s,
+        1e3 * render_s / frames as f64,
+        frames as f64 / full_s,
+        1e3 * full_s / frames as f64
+    );
+    Ok(())
+}
