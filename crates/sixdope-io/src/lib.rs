@@ -13,6 +13,8 @@
 //!   and big endian), STL (ascii and binary), binary PLY output, `points.xyz` model points.
 //! - [`pose`]: pose files (one 4x4 object-in-camera text matrix per frame stem, metres).
 //! - [`pickle`]: a safe reader of Python pickles with numpy arrays (HO3D meta files).
+//! - [`source`]: live frame sources ([`source::Source`]): recorded sequences replayed in order
+//!   or released at a wall-clock rate as a camera would, dropping what the consumer misses.
 //! - [`gaussian_ply`]: Gaussian splats in the standard 3DGS/2DGS PLY layout.
 
 pub mod error;
@@ -22,6 +24,7 @@ pub mod mesh;
 pub mod pickle;
 pub mod pose;
 pub mod sequence;
+pub mod source;
 
 pub use error::IoError;
 pub use sequence::{Format, Frame, OpenOptions, Sequence, open_sequence};
