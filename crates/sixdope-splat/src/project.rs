@@ -30,6 +30,10 @@ pub(crate) struct Projected {
     pub normal: [f64; 3],
     /// Centre depth `mu_c.z`, metres (the compositing order).
     pub depth: f64,
+    /// Quadratic form `Q = M^-T diag(1, 1, -m_cut) M^-1` of the cut-off conic in homogeneous
+    /// sample coordinates, `[Q00, Q01, Q02, Q11, Q12, Q22]`: `P^T Q P <= 0` exactly where
+    /// `u^2 + v^2 <= m_cut`. `None` when `M` is ill-conditioned (rows then use the whole box).
+    pub conic: Option<[f64; 6]>,
 }
 
 /// Camera-frame quantities of one splat.
@@ -152,6 +156,7 @@ fn project_one(
     let (x0, x1) = to_range(lo_x, hi_x, width)?;
     let (y0, y1) = to_range(lo_y, hi_y, height)?;
     let nf = f.n * f.flip;
+    let conic = cutoff_conic(&m, m_cut);
     Some(Projected {
         idx: i as u32,
         bbox: [x0, y0, x1, y1],
@@ -172,7 +177,31 @@ fn project_one(
         color: model.color(i),
         normal: [nf.x, nf.y, nf.z],
         depth: f.mu_c.z,
+        conic,
     })
+}
+
+fn cutoff_conic(m: &Mat3, m_cut: f64) -> Option<[f64; 6]> {
+    let scale = m.row(0).norm() * m.row(1).norm() * m.row(2).norm();
+    if !(m.determinant().abs() > 1e-9 * scale) {
+        return None;
+    }
+    let inv = m.try_inverse()?;
+    let d = Mat3::from_diagonal(&Vec3::new(1.0, 1.0, -m_cut));
+    let q = inv.transpose() * d * inv;
+    let qv = [
+        q[(0, 0)],
+        q[(0, 1)],
+        q[(0, 2)],
+        q[(1, 1)],
+        q[(1, 2)],
+        q[(2, 2)],
+    ];
+    if qv.iter().all(|v| v.is_finite()) {
+        Some(qv)
+    } else {
+        None
+    }
 }
 
 /// Per-splat gradient of the loss with respect to the projected quantities.

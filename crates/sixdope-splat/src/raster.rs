@@ -130,6 +130,50 @@ struct Row {
     dy2: f64,
 }
 
+/// Columns `[lo, hi]` of row `y` (clipped to `[xa, xb]`) where splat `s` can reach alpha 1/255:
+/// the hull of the cut-off conic's chord and the 2D filter circle's chord, widened by a pixel.
+#[inline(always)]
+fn row_span(s: &Projected, y: usize, xa: usize, xb: usize) -> Option<(usize, usize)> {
+    let Some(q) = s.conic else {
+        return Some((xa, xb));
+    };
+    let py = y as f64 + 0.5;
+    let mut lo = f64::INFINITY;
+    let mut hi = f64::NEG_INFINITY;
+    // Filter circle: 2 |p - pi|^2 <= m_cut.
+    let dy = s.mean2d[1] - py;
+    let r2 = 0.5 * s.m_cut - dy * dy;
+    if r2 >= 0.0 {
+        let r = r2.sqrt();
+        lo = s.mean2d[0] - r;
+        hi = s.mean2d[0] + r;
+    }
+    // Conic: a px^2 + b px + c <= 0.
+    let a = q[0];
+    let b = 2.0 * (q[1] * py + q[2]);
+    let c = q[3] * py * py + 2.0 * q[4] * py + q[5];
+    let qmax = q.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    if !(a > 1e-9 * qmax) {
+        return Some((xa, xb));
+    }
+    let disc = b * b - 4.0 * a * c;
+    if disc >= 0.0 {
+        let sq = disc.sqrt();
+        lo = lo.min((-b - sq) / (2.0 * a));
+        hi = hi.max((-b + sq) / (2.0 * a));
+    }
+    if !(lo <= hi) {
+        return None;
+    }
+    // Column x is sampled at x + 0.5.
+    let l = ((lo - 0.5).floor() - 1.0).max(xa as f64);
+    let h = ((hi - 0.5).ceil() + 1.0).min(xb as f64);
+    if !(l <= h) {
+        return None;
+    }
+    Some((l as usize, h as usize))
+}
+
 #[inline(always)]
 fn row(s: &Projected, y: usize) -> Row {
     let m = &s.m;
@@ -158,8 +202,9 @@ fn hit(s: &Projected, r: &Row, x: usize) -> Option<Hit> {
     if cz == 0.0 {
         return None;
     }
-    let u = (px * r.a[0] - r.b[0]) / cz;
-    let v = (px * r.a[1] - r.b[1]) / cz;
+    let inv = 1.0 / cz;
+    let u = (px * r.a[0] - r.b[0]) * inv;
+    let v = (px * r.a[1] - r.b[1]) * inv;
     let g3 = u * u + v * v;
     let use_3d = g3 <= d2;
     let mm = if use_3d { g3 } else { d2 };
@@ -281,9 +326,12 @@ fn forward_tile(
             continue;
         };
         for y in ya..=yb {
+            let Some((xl, xh)) = row_span(s, y, xa, xb) else {
+                continue;
+            };
             let r = row(s, y);
             let base = (y - y0) * tw;
-            for x in xa..=xb {
+            for x in xl..=xh {
                 let p = base + x - x0;
                 let ps = &mut st[p];
                 if ps.done {
@@ -412,10 +460,13 @@ where
         let m = &s.m;
         let mut acc = ProjGrad::default();
         for y in ya..=yb {
+            let Some((xl, xh)) = row_span(s, y, xa, xb) else {
+                continue;
+            };
             let r = row(s, y);
             let py = r.py;
             let base = (y - y0) * tw;
-            for x in xa..=xb {
+            for x in xl..=xh {
                 let ps = &mut st[base + x - x0];
                 if j >= ps.out.count as usize {
                     continue;
