@@ -21,10 +21,17 @@ pub struct FeatureConfig {
     pub max_crop_side: usize,
     /// SIFT contrast threshold (OpenCV's default 0.04; lower finds more on weak texture).
     pub contrast_threshold: f64,
-    /// Largest depth spread in the 5x5 neighbourhood of a keypoint, metres (rejects depth edges).
+    /// Largest depth spread in the 3x3 neighbourhood of a keypoint, metres (rejects depth edges).
     pub max_depth_spread: f32,
     /// Pixel step used to estimate a keypoint's normal from depth.
     pub normal_step: usize,
+    /// Crops whose longer side is below this (pixels) are upsampled 2x before the SIFT pyramid
+    /// (OpenCV's default first octave): several times more keypoints on small objects.
+    pub upsample_below: usize,
+    /// Most SIFT octaves (object crops are small; coarse octaves find little).
+    pub max_octaves: usize,
+    /// Use `kornia-imgproc`'s faster approximate Gaussian blur in the SIFT pyramid.
+    pub fast_blur: bool,
 }
 
 impl Default for FeatureConfig {
@@ -34,8 +41,11 @@ impl Default for FeatureConfig {
             crop_pad: 8,
             max_crop_side: 400,
             contrast_threshold: 0.02,
-            max_depth_spread: 0.02,
+            max_depth_spread: 0.015,
             normal_step: 3,
+            upsample_below: 240,
+            max_octaves: 4,
+            fast_blur: true,
         }
     }
 }
@@ -47,7 +57,8 @@ pub struct Features {
     pub pixels: Vec<[f64; 2]>,
     /// Camera-frame 3D points, metres.
     pub points: Vec<Vec3>,
-    /// Camera-frame unit normals, oriented towards the camera.
+    /// Camera-frame unit normals, oriented towards the camera (zero where depth is too sparse to
+    /// estimate one).
     pub normals: Vec<Vec3>,
     /// Row-major `len() * 128` SIFT descriptors.
     pub descriptors: Vec<f32>,
@@ -165,12 +176,18 @@ pub fn normal_at(
 #[derive(Default)]
 pub struct FeatureExtractor {
     ws: SiftWorkspace,
+    detected: usize,
 }
 
 impl FeatureExtractor {
     /// A new extractor with empty scratch.
     pub fn new() -> Self {
         Self::default()
+    }
+
+    /// Keypoints SIFT detected in the last [`FeatureExtractor::extract`] call, before lifting.
+    pub fn last_detected(&self) -> usize {
+        self.detected
     }
 
     /// Detects, describes and lifts the features of one frame's object region. An empty mask or a
@@ -184,6 +201,7 @@ impl FeatureExtractor {
         cfg: &FeatureConfig,
     ) -> Features {
         let mut out = Features::default();
+        self.detected = 0;
         let Some(rect) = mask_crop(mask, cfg.crop_pad) else {
             return out;
         };
@@ -207,18 +225,23 @@ impl FeatureExtractor {
             w,
             h,
             &sift,
-            FirstOctave::Native,
-            usize::MAX,
-            false,
+            if factor == 1 && side < cfg.upsample_below {
+                FirstOctave::Double
+            } else {
+                FirstOctave::Native
+            },
+            cfg.max_octaves.max(1),
+            cfg.fast_blur,
         ) else {
             return out;
         };
+        self.detected = feats.len();
         let (iw, ih) = depth.size();
         for (i, kp) in feats.keypoints.iter().enumerate() {
             let u = rect.x0 as f64 + (kp.x as f64 + 0.5) * factor as f64 - 0.5;
             let v = rect.y0 as f64 + (kp.y as f64 + 0.5) * factor as f64 - 0.5;
             let (xi, yi) = (u.round(), v.round());
-            if xi < 2.0 || yi < 2.0 || xi >= (iw - 2) as f64 || yi >= (ih - 2) as f64 {
+            if xi < 1.0 || yi < 1.0 || xi >= (iw - 1) as f64 || yi >= (ih - 1) as f64 {
                 continue;
             }
             let (xi, yi) = (xi as usize, yi as usize);
@@ -229,11 +252,11 @@ impl FeatureExtractor {
             if !valid_depth(z) {
                 continue;
             }
-            // Reject depth edges: the whole 5x5 neighbourhood must be valid and close in depth.
+            // Reject depth edges: the whole 3x3 neighbourhood must be valid and close in depth.
             let mut lo = f32::INFINITY;
             let mut hi = f32::NEG_INFINITY;
-            for yy in yi - 2..=yi + 2 {
-                for xx in xi - 2..=xi + 2 {
+            for yy in yi - 1..=yi + 1 {
+                for xx in xi - 1..=xi + 1 {
                     let d = depth[(xx, yy)];
                     if valid_depth(d) {
                         lo = lo.min(d);
@@ -246,9 +269,7 @@ impl FeatureExtractor {
             if !(hi - lo <= cfg.max_depth_spread) {
                 continue;
             }
-            let Some(n) = normal_at(depth, cam, xi, yi, cfg.normal_step) else {
-                continue;
-            };
+            let n = normal_at(depth, cam, xi, yi, cfg.normal_step).unwrap_or_else(Vec3::zeros);
             let Some(d) = feats.descriptors.get(i * DESCR_LEN..(i + 1) * DESCR_LEN) else {
                 continue;
             };
@@ -340,7 +361,7 @@ mod tests {
         // Features lie in the mask, on the plane, facing the camera.
         for (p, n) in f0.points.iter().zip(&f0.normals) {
             assert!((p.z - 0.6).abs() < 1e-6);
-            assert!(n.z < -0.99);
+            assert!(n.z < -0.99 || n.norm() == 0.0);
         }
         let m = match_features(&f0, &f1, 0.8);
         assert!(m.len() > 15, "matches {}", m.len());

@@ -90,7 +90,7 @@ impl Default for KeyframeConfig {
     fn default() -> Self {
         Self {
             min_view_angle: 15f64.to_radians(),
-            min_points: 150,
+            min_points: 1000,
             max_keyframes: 80,
             visibility_cos: 0.2,
             min_visibility: 0.3,

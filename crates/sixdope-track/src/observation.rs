@@ -7,13 +7,16 @@ use sixdope_geom::{
     cloud::{normal_map, valid_depth},
 };
 
-use crate::features::{FeatureConfig, FeatureExtractor, Features};
+use crate::features::{FeatureConfig, FeatureExtractor, Features, mask_crop};
 
 /// Settings of the dense (depth) part of an observation.
 #[derive(Debug, Clone, Copy)]
 pub struct DenseConfig {
-    /// Depth subsampling factor (4 turns 640x480 into 160x120).
+    /// Largest depth subsampling factor (4 turns 640x480 into 160x120); smaller objects get a
+    /// smaller one, down to 1, so that about `target_points` pixels remain.
     pub stride: usize,
+    /// Wanted number of object pixels in the downsampled maps.
+    pub target_points: usize,
     /// Mask erosion radius, pixels of the full image: samples this close to the mask's border are
     /// dropped (depth there often belongs to the background).
     pub erode: usize,
@@ -30,7 +33,8 @@ impl Default for DenseConfig {
     fn default() -> Self {
         Self {
             stride: 4,
-            erode: 3,
+            target_points: 2500,
+            erode: 5,
             max_from_median: 0.25,
             max_samples: 500,
             normal_max_jump: 0.03,
@@ -47,7 +51,9 @@ pub struct Observation {
     pub camera: PinholeCamera,
     /// Features on the object.
     pub features: Features,
-    /// Intrinsics of the downsampled maps (`fx / stride`, pixel `x` = full pixel `x * stride`).
+    /// Intrinsics of the downsampled maps, which cover the mask's padded bounding box: map pixel
+    /// `(x, y)` is full pixel `(x0 + x * s, y0 + y * s)` for the box corner `(x0, y0)` and
+    /// stride `s`.
     pub ds_camera: PinholeCamera,
     /// Downsampled masked vertex map, metres (`None` off the object or without depth).
     pub vertices: Image<Option<Vec3>>,
@@ -59,7 +65,8 @@ pub struct Observation {
     pub sample_normals: Vec<Vec3>,
     /// Number of mask pixels in the full image.
     pub mask_pixels: usize,
-    /// Number of valid downsampled object points (before subsampling to `samples`).
+    /// Number of object pixels with valid depth and normal (estimated from the downsampled maps:
+    /// their count times the stride squared), before subsampling to `samples`.
     pub valid_points: usize,
 }
 
@@ -100,14 +107,24 @@ impl Observation {
         fcfg: &FeatureConfig,
         dcfg: &DenseConfig,
     ) -> Self {
-        let s = dcfg.stride.max(1);
-        let ds_camera = subsampled_camera(camera, s);
-        let (dw, dh) = (ds_camera.width, ds_camera.height);
         let sizes_ok = rgb.size() == depth.size() && mask.size() == depth.size();
         let mask_pixels = if sizes_ok { mask.count() } else { 0 };
+        // Maps cover the mask's box only, subsampled so that about `target_points` remain.
+        let rect = if sizes_ok {
+            mask_crop(mask, 2 * dcfg.stride.max(1))
+        } else {
+            None
+        };
+        let s = ((mask_pixels as f64 / dcfg.target_points.max(1) as f64)
+            .sqrt()
+            .floor() as usize)
+            .clamp(1, dcfg.stride.max(1));
+        let (x0, y0, cw, ch) = rect.map_or((0, 0, 1, 1), |r| (r.x0, r.y0, r.width(), r.height()));
+        let ds_camera = subsampled_camera(&camera.crop(x0, y0, cw, ch), s);
+        let (dw, dh) = (ds_camera.width, ds_camera.height);
         let mut vertices: Image<Option<Vec3>> = Image::filled(dw, dh, None);
         let mut features = Features::default();
-        if sizes_ok && mask_pixels > 0 {
+        if mask_pixels > 0 {
             let (w, h) = depth.size();
             let e = dcfg.erode;
             let inside = |x: usize, y: usize| -> bool {
@@ -118,10 +135,11 @@ impl Observation {
                     mask[(x, y + e)]
                 }
             };
+            let full = |xd: usize, yd: usize| (x0 + xd * s, y0 + yd * s);
             let mut zs = Vec::new();
             for yd in 0..dh {
                 for xd in 0..dw {
-                    let (x, y) = (xd * s, yd * s);
+                    let (x, y) = full(xd, yd);
                     if x < w && y < h && inside(x, y) && valid_depth(depth[(x, y)]) {
                         zs.push(depth[(x, y)]);
                     }
@@ -130,7 +148,7 @@ impl Observation {
             if let Some(med) = median(&mut zs) {
                 for yd in 0..dh {
                     for xd in 0..dw {
-                        let (x, y) = (xd * s, yd * s);
+                        let (x, y) = full(xd, yd);
                         if x >= w || y >= h || !inside(x, y) {
                             continue;
                         }
@@ -153,15 +171,15 @@ impl Observation {
                 }
             }
         }
-        let normals = normal_map(&vertices, dcfg.normal_max_jump);
+        let normals = normal_map(&vertices, dcfg.normal_max_jump * s as f64);
         let mut all = Vec::new();
         for (v, n) in vertices.as_slice().iter().zip(normals.as_slice()) {
             if let (Some(v), Some(n)) = (v, n) {
                 all.push((*v, *n));
             }
         }
-        let valid_points = all.len();
-        let step = valid_points.div_ceil(dcfg.max_samples.max(1)).max(1);
+        let valid_points = all.len() * s * s;
+        let step = all.len().div_ceil(dcfg.max_samples.max(1)).max(1);
         let (samples, sample_normals) = all.into_iter().step_by(step).unzip();
         Self {
             index,
@@ -249,7 +267,12 @@ mod tests {
             &FeatureConfig::default(),
             &DenseConfig::default(),
         );
-        assert!(o2.vertices[(40, 30)].is_none());
+        let uv = o2
+            .ds_camera
+            .project(&cam.unproject(160.0, 120.0, 2.0))
+            .expect("in front");
+        assert!(o2.surface_at(uv).is_none());
+        assert!(o.surface_at(uv).is_some());
         for (m, d) in [
             (Image::filled(320, 240, false), depth.clone()),
             (mask.clone(), Image::filled(320, 240, 0.0f32)),

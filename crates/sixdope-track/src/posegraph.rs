@@ -101,7 +101,7 @@ impl Default for GraphConfig {
             iterations: 6,
             huber_feature: 0.005,
             huber_dense: 0.004,
-            weight_feature: 1.0,
+            weight_feature: 20.0,
             weight_dense: 1.0,
             dense_gate_start: 0.03,
             dense_gate_end: 0.01,

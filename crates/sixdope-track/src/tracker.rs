@@ -54,6 +54,9 @@ pub struct TrackerConfig {
     pub optimize_keyframes: bool,
     /// A frame becomes a keyframe only with at least this support.
     pub keyframe_min_support: f64,
+    /// Put the previous frame in the pose graph as a fixed node (frame-to-frame odometry term);
+    /// otherwise it only seeds the initial estimate.
+    pub prev_in_graph: bool,
 }
 
 impl Default for TrackerConfig {
@@ -66,13 +69,14 @@ impl Default for TrackerConfig {
             keyframes: KeyframeConfig::default(),
             graph_keyframes: 4,
             match_ratio: 0.85,
-            min_points: 40,
+            min_points: 300,
             min_support: 0.3,
             reloc_min_inliers: 15,
             reloc_max_keyframes: 12,
             feature_gate: 0.02,
             optimize_keyframes: false,
             keyframe_min_support: 0.6,
+            prev_in_graph: true,
         }
     }
 }
@@ -123,6 +127,8 @@ pub struct TrackResult {
     pub status: TrackStatus,
     /// Feature inliers used (sum over the graph's edges to the new frame).
     pub inliers: usize,
+    /// Features detected and lifted to 3D on the object.
+    pub features: usize,
     /// Fraction of the frame's dense samples supported by the graph after optimization.
     pub support: f64,
     /// `true` when the frame was added to the keyframe pool.
@@ -203,6 +209,7 @@ impl Tracker {
             pose: to_output(&self.last_good.unwrap_or_default()),
             status: TrackStatus::Lost,
             inliers: 0,
+            features: 0,
             support: 0.0,
             keyframe: false,
             keyframes_used: Vec::new(),
@@ -318,6 +325,7 @@ impl Tracker {
         let mut edges = Vec::new();
         if let Some((pobs, ppose)) = &self.prev
             && !prev_is_kf
+            && self.cfg.prev_in_graph
         {
             nodes.push(GraphNode {
                 pose: *ppose,
@@ -431,6 +439,7 @@ impl Tracker {
                 fixed: false,
             });
         }
+        let nfeat = obs.features.len();
         let keyframes_used = sel.iter().map(|&k| self.pool.keyframes[k].id).collect();
         self.prev = Some((obs, pose));
         self.last_good = Some(pose);
@@ -439,6 +448,7 @@ impl Tracker {
             pose: to_output(&pose),
             status,
             inliers,
+            features: nfeat,
             support,
             keyframe,
             keyframes_used,
@@ -457,6 +467,7 @@ impl Tracker {
             pose,
             fixed: true,
         });
+        let nfeat = obs.features.len();
         self.prev = Some((obs, pose));
         self.last_good = Some(pose);
         self.lost = false;
@@ -464,6 +475,7 @@ impl Tracker {
             pose: to_output(&pose),
             status: TrackStatus::Ok,
             inliers: 0,
+            features: nfeat,
             support: 1.0,
             keyframe: true,
             keyframes_used: Vec::new(),
