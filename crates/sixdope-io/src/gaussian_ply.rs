@@ -376,7 +376,7 @@ mod tests {
         props.insert(0, "double scale_2");
         props[1] = "double rot_3";
         let row: Vec<f64> = (0..props.len()).map(|i| i as f64 * 0.5).collect();
-        let d = decode_gaussian_ply(&custom(&props, &[row.clone()])).unwrap();
+        let d = decode_gaussian_ply(&custom(&props, std::slice::from_ref(&row))).unwrap();
         let val = |name: &str| {
             row[props
                 .iter()

@@ -112,7 +112,8 @@ pub fn densify(
             model.len()
         )));
     }
-    if !(params.grad_threshold >= 0.0) || !(params.split_scale > 0.0) {
+    let valid = params.grad_threshold >= 0.0 && params.split_scale > 0.0;
+    if !valid {
         return Err(SplatError::BadParameter(format!("{params:?}")));
     }
     let n = model.len();
@@ -175,7 +176,8 @@ pub fn prune_opacity_percentile(
     fraction: f64,
     max_rounds: usize,
 ) -> Result<Vec<Origin>, SplatError> {
-    if !(fraction > 0.0 && fraction < 1.0) || !(tau.is_finite()) {
+    let valid = fraction > 0.0 && fraction < 1.0 && tau.is_finite();
+    if !valid {
         return Err(SplatError::BadParameter(format!(
             "fraction {fraction} must be in (0, 1) and tau {tau} finite"
         )));

@@ -126,7 +126,8 @@ pub fn logit(p: f64) -> f64 {
 /// Rotation matrix of a quaternion `(w, x, y, z)` (normalised first; identity if it is zero).
 pub fn quat_to_matrix(q: &[f64; 4]) -> Mat3 {
     let n = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt();
-    if !(n > 0.0) {
+    let nonzero = n > 0.0;
+    if !nonzero {
         return Mat3::identity();
     }
     let (w, x, y, z) = (q[0] / n, q[1] / n, q[2] / n, q[3] / n);

@@ -105,7 +105,8 @@ fn project_one(
         return None;
     }
     let f = frame(model, i, r_cw, t_cw);
-    if !(f.mu_c.z >= NEAR_PLANE) {
+    let in_front = f.mu_c.z >= NEAR_PLANE;
+    if !in_front {
         return None;
     }
     let mut cols = Mat3::zeros();
@@ -148,7 +149,8 @@ fn project_one(
         let b = (hi - 0.5).floor() + 1.0;
         let a = a.max(0.0);
         let b = b.min(n as f64 - 1.0);
-        if !(a <= b) {
+        let nonempty = a <= b;
+        if !nonempty {
             return None;
         }
         Some((a as u32, b as u32))
@@ -183,7 +185,8 @@ fn project_one(
 
 fn cutoff_conic(m: &Mat3, m_cut: f64) -> Option<[f64; 6]> {
     let scale = m.row(0).norm() * m.row(1).norm() * m.row(2).norm();
-    if !(m.determinant().abs() > 1e-9 * scale) {
+    let conditioned = m.determinant().abs() > 1e-9 * scale;
+    if !conditioned {
         return None;
     }
     let inv = m.try_inverse()?;
@@ -266,8 +269,8 @@ pub(crate) fn backward_one(
     let o = sigmoid(model.opacity_logits[i]);
     out.opacity_logit = g.opacity * o * (1.0 - o);
     let fdc = model.f_dc[i];
-    for c in 0..3 {
-        out.f_dc[c] = if 0.5 + SH_C0 * fdc[c] > 0.0 {
+    for (c, f) in fdc.iter().enumerate() {
+        out.f_dc[c] = if 0.5 + SH_C0 * f > 0.0 {
             g.color[c] * SH_C0
         } else {
             0.0

@@ -153,7 +153,8 @@ fn row_span(s: &Projected, y: usize, xa: usize, xb: usize) -> Option<(usize, usi
     let b = 2.0 * (q[1] * py + q[2]);
     let c = q[3] * py * py + 2.0 * q[4] * py + q[5];
     let qmax = q.iter().fold(0.0f64, |m, v| m.max(v.abs()));
-    if !(a > 1e-9 * qmax) {
+    let bounded = a > 1e-9 * qmax;
+    if !bounded {
         return Some((xa, xb));
     }
     let disc = b * b - 4.0 * a * c;
@@ -162,13 +163,15 @@ fn row_span(s: &Projected, y: usize, xa: usize, xb: usize) -> Option<(usize, usi
         lo = lo.min((-b - sq) / (2.0 * a));
         hi = hi.max((-b + sq) / (2.0 * a));
     }
-    if !(lo <= hi) {
+    let nonempty = lo <= hi;
+    if !nonempty {
         return None;
     }
     // Column x is sampled at x + 0.5.
     let l = ((lo - 0.5).floor() - 1.0).max(xa as f64);
     let h = ((hi - 0.5).ceil() + 1.0).min(xb as f64);
-    if !(l <= h) {
+    let nonempty = l <= h;
+    if !nonempty {
         return None;
     }
     Some((l as usize, h as usize))

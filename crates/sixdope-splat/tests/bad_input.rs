@@ -1,5 +1,7 @@
 //! Bad input gives errors that say what is wrong, never a panic.
 
+#![allow(clippy::needless_range_loop, clippy::unwrap_used)]
+
 mod common;
 
 use sixdope_geom::{PinholeCamera, Se3};

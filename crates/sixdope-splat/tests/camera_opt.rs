@@ -1,6 +1,8 @@
 //! Camera-only optimization: from a 3 cm / 10 degree perturbation of a random textured scene,
 //! Adam on the left twist of `T_cam_world` must return to the true pose within 1 mm / 0.1 deg.
 
+#![allow(clippy::needless_range_loop, clippy::unwrap_used)]
+
 mod common;
 
 use nalgebra::Vector3;
@@ -24,13 +26,13 @@ fn textured_object(seed: u64) -> SplatModel {
             );
             (
                 d.normalize() * r.random_range(15.0..60.0),
-                r.random_range(0.0..6.28),
+                r.random_range(0.0..std::f64::consts::TAU),
                 i % 3,
             )
         })
         .collect();
     let mut m = SplatModel::new();
-    let mut put =
+    let put =
         |m: &mut SplatModel, p: Vector3<f64>, n: Vector3<f64>, r: &mut rand_chacha::ChaCha8Rng| {
             let mut c = [0.5; 3];
             for (d, ph, ch) in &waves {

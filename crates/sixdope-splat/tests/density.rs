@@ -1,6 +1,8 @@
 //! Density control (clone/split, opacity-percentile pruning, caps) and its bookkeeping with the
 //! optimizer and gradient statistics.
 
+#![allow(clippy::needless_range_loop, clippy::unwrap_used)]
+
 use sixdope_geom::Vec3;
 use sixdope_splat::density::{
     DensifyParams, GradStats, Origin, cap_count, cap_scales, densify, opacity_percentile,

@@ -1,5 +1,7 @@
 //! The tiled forward pass against the brute-force renderer of `common`.
 
+#![allow(clippy::needless_range_loop, clippy::unwrap_used)]
+
 mod common;
 
 use sixdope_splat::{Backend, CpuBackend, Roi};

@@ -1,6 +1,8 @@
 //! Every analytic gradient (centres, quaternions, log-scales, opacity logits, colours and the
 //! camera twist) against central finite differences, one output at a time.
 
+#![allow(clippy::needless_range_loop, clippy::unwrap_used)]
+
 mod common;
 
 use rand::Rng;

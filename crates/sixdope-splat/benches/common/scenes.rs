@@ -15,7 +15,7 @@ fn rotation_with_normal(n: &Vec3, r: &mut ChaCha8Rng) -> Mat3 {
     };
     let t1 = n.cross(&a).normalize();
     let t2 = n.cross(&t1);
-    let th: f64 = r.random_range(0.0..6.28);
+    let th: f64 = r.random_range(0.0..std::f64::consts::TAU);
     let u = t1 * th.cos() + t2 * th.sin();
     Mat3::from_columns(&[u, n.cross(&u), *n])
 }

@@ -1,7 +1,7 @@
 //! Shared test helpers: random scenes and an independent brute-force renderer (every pixel
 //! against every splat, no tiles, no bounding boxes, no culling shortcuts), written directly from
 //! the formula of issue 4.
-#![allow(dead_code)]
+#![allow(dead_code, clippy::unwrap_used, clippy::needless_range_loop)]
 
 use nalgebra::{Matrix3, Vector3};
 use rand::{Rng, SeedableRng};
@@ -153,7 +153,7 @@ pub fn brute_force(model: &SplatModel, camera: &RenderCamera) -> RenderOutput {
 pub fn max_diff(a: &RenderOutput, b: &RenderOutput) -> (f64, String) {
     let mut worst = (0.0, String::new());
     let mut upd = |d: f64, what: &str, i: usize| {
-        if !(d <= worst.0) {
+        if d.is_nan() || d > worst.0 {
             worst = (d, format!("{what} at pixel {i}"));
         }
     };
@@ -216,7 +216,7 @@ pub fn rotation_with_normal(n: &Vector3<f64>, r: &mut ChaCha8Rng) -> Matrix3<f64
     };
     let t1 = n.cross(&a).normalize();
     let t2 = n.cross(&t1);
-    let th: f64 = r.random_range(0.0..6.28);
+    let th: f64 = r.random_range(0.0..std::f64::consts::TAU);
     let u = t1 * th.cos() + t2 * th.sin();
     let v = n.cross(&u);
     Matrix3::from_columns(&[u, v, *n])
