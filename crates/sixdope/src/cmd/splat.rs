@@ -306,7 +306,11 @@ mod tests {
             let a = i as f64 * 0.7;
             let t = i as f64 / 30.0;
             m.push(Splat {
-                mean: [0.05 * t * a.cos(), 0.04 * t * a.sin(), 0.02 * (i % 3) as f64],
+                mean: [
+                    0.05 * t * a.cos(),
+                    0.04 * t * a.sin(),
+                    0.02 * (i % 3) as f64,
+                ],
                 quat: [1.0, 0.1 * a.sin(), 0.0, 0.05],
                 scales: [0.01, 0.006],
                 opacity: 0.8,
