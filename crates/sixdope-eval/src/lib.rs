@@ -7,7 +7,11 @@
 //! - [`auc`]: the AUC itself ([`auc::auc_voc`], the BundleSDF `compute_auc`, and the 1 mm grid
 //!   variant [`auc::auc_grid`]);
 //! - [`chamfer`]: Chamfer distance (cm) between the reconstructed and the ground-truth mesh;
-//! - [`icp`]: Kabsch/Umeyama fits and point-to-point ICP used by the Chamfer refinement.
+//! - [`icp`]: Kabsch/Umeyama fits and point-to-point ICP used by the Chamfer refinement;
+//! - [`tsdf`]: TSDF fusion of depth maps into an object-frame voxel volume ([`TsdfVolume`]) and
+//!   its mesh with vertex colours, the reconstruction that the Chamfer distance scores;
+//! - [`marching_cubes`]: the zero level set of a scalar grid as an indexed, watertight,
+//!   outward-oriented mesh (our own 256-case tables).
 //!
 //! Poses are `ObjectInCamera` (`T_cam_obj`), distances metres unless a name says `_cm`.
 //!
@@ -30,10 +34,14 @@
 pub mod auc;
 pub mod chamfer;
 pub mod icp;
+pub mod marching_cubes;
 pub mod pose;
+pub mod tsdf;
 
 pub use chamfer::{ChamferOptions, ChamferReport, chamfer, chamfer_cm};
+pub use marching_cubes::{ScalarGrid, marching_cubes};
 pub use pose::{FrameError, PoseEvaluation, PoseReport, reference_frame};
+pub use tsdf::TsdfVolume;
 
 /// Errors of the metrics: inputs that cannot be scored.
 #[derive(Debug, thiserror::Error)]
