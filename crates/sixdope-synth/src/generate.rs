@@ -15,13 +15,13 @@
 //!
 //! The same configuration (seed included) gives the same bytes.
 
-use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::str::FromStr;
 use std::time::Instant;
 
 use sixdope_geom::{Image, ObjectInCamera, PinholeCamera, Vec3};
 use sixdope_io::IoError;
+use sixdope_io::image_io::{write_depth_png_mm, write_mask_png, write_rgb_png};
 
 use crate::SynthError;
 use crate::object::{Builtin, SynthObject};
@@ -483,8 +483,8 @@ pub fn generate(
     }
     let coverage = synth.view_coverage();
     write_meta(&synth, &out_dir.join("meta.json"), coverage)?;
-    write_cam_k(&out_dir.join("cam_K.txt"), &synth.camera())?;
-    write_ply(&out_dir.join("model.ply"), &synth.model_mesh())?;
+    sixdope_io::image_io::write_cam_k(&out_dir.join("cam_K.txt"), &synth.camera())?;
+    sixdope_io::mesh::ply::write_ply(&out_dir.join("model.ply"), &synth.model_mesh())?;
     write_xyz(&out_dir.join("points.xyz"), &synth.model_points())?;
     let n = synth.len();
     let mut pending: Option<SynthFrame> = None;
@@ -514,7 +514,7 @@ pub fn generate(
 fn write_frame(dir: &Path, f: &SynthFrame) -> Result<(), SynthError> {
     let (a, b) = rayon::join(
         || write_rgb_png(&dir.join("rgb").join(format!("{}.png", f.stem)), &f.rgb),
-        || -> Result<(), SynthError> {
+        || -> Result<(), IoError> {
             write_depth_png_mm(&dir.join("depth").join(format!("{}.png", f.stem)), &f.depth)?;
             write_mask_png(&dir.join("masks").join(format!("{}.png", f.stem)), &f.mask)?;
             write_pose_fast(
@@ -525,12 +525,12 @@ fn write_frame(dir: &Path, f: &SynthFrame) -> Result<(), SynthError> {
         },
     );
     a?;
-    b
+    Ok(b?)
 }
 
 /// Writes a pose file in exactly the format of `sixdope_io::pose::write_pose` (4 rows of 4,
 /// `{:.18e}`), without its per-file `fsync`, which made writing 4x slower than rendering.
-fn write_pose_fast(path: &Path, pose: &ObjectInCamera) -> Result<(), SynthError> {
+fn write_pose_fast(path: &Path, pose: &ObjectInCamera) -> Result<(), IoError> {
     let m = pose.to_matrix();
     let mut text = String::new();
     for r in 0..4 {
@@ -538,124 +538,11 @@ fn write_pose_fast(path: &Path, pose: &ObjectInCamera) -> Result<(), SynthError>
         text.push_str(&row.join(" "));
         text.push('\n');
     }
-    write_text(path, &text)
-}
-
-fn png_err(path: &Path, e: impl std::fmt::Display) -> SynthError {
-    SynthError::Image {
-        path: path.to_path_buf(),
-        reason: e.to_string(),
-    }
-}
-
-fn write_png(
-    path: &Path,
-    w: usize,
-    h: usize,
-    bytes: &[u8],
-    color: image::ExtendedColorType,
-) -> Result<(), SynthError> {
-    use image::ImageEncoder;
-    let file = std::fs::File::create(path).map_err(|e| IoError::os(path, e))?;
-    let buf = std::io::BufWriter::new(file);
-    let enc = image::codecs::png::PngEncoder::new_with_quality(
-        buf,
-        image::codecs::png::CompressionType::Fast,
-        image::codecs::png::FilterType::Adaptive,
-    );
-    enc.write_image(bytes, w as u32, h as u32, color)
-        .map_err(|e| png_err(path, e))
-}
-
-/// Writes an 8-bit RGB PNG.
-pub fn write_rgb_png(path: &Path, rgb: &Image<[u8; 3]>) -> Result<(), SynthError> {
-    let bytes: Vec<u8> = rgb.as_slice().iter().flatten().copied().collect();
-    write_png(
-        path,
-        rgb.width(),
-        rgb.height(),
-        &bytes,
-        image::ExtendedColorType::Rgb8,
-    )
-}
-
-/// Writes depth (metres) as a 16-bit PNG in whole millimetres; 0, negative and non-finite
-/// values are written as 0 (no reading), and depth beyond 65.535 m as 0 too.
-pub fn write_depth_png_mm(path: &Path, depth: &Image<f32>) -> Result<(), SynthError> {
-    let mut bytes = Vec::with_capacity(depth.as_slice().len() * 2);
-    for &z in depth.as_slice() {
-        let mm = if z.is_finite() && z > 0.0 && z * 1000.0 < 65535.5 {
-            (z * 1000.0).round() as u16
-        } else {
-            0
-        };
-        // PNG stores 16-bit samples big-endian; the encoder takes native-endian u16 bytes.
-        bytes.extend_from_slice(&mm.to_ne_bytes());
-    }
-    write_png(
-        path,
-        depth.width(),
-        depth.height(),
-        &bytes,
-        image::ExtendedColorType::L16,
-    )
-}
-
-/// Writes a mask as 8-bit grey, 255 for object, 0 elsewhere.
-pub fn write_mask_png(path: &Path, mask: &Image<bool>) -> Result<(), SynthError> {
-    let bytes: Vec<u8> = mask
-        .as_slice()
-        .iter()
-        .map(|&m| if m { 255 } else { 0 })
-        .collect();
-    write_png(
-        path,
-        mask.width(),
-        mask.height(),
-        &bytes,
-        image::ExtendedColorType::L8,
-    )
+    std::fs::write(path, text).map_err(|e| IoError::os(path, e))
 }
 
 fn write_text(path: &Path, text: &str) -> Result<(), SynthError> {
     std::fs::write(path, text).map_err(|e| IoError::os(path, e).into())
-}
-
-/// Writes `cam_K.txt` (3x3, full precision).
-pub fn write_cam_k(path: &Path, cam: &PinholeCamera) -> Result<(), SynthError> {
-    let k = cam.matrix();
-    let mut s = String::new();
-    for r in 0..3 {
-        let row: Vec<String> = (0..3).map(|c| format!("{:.18e}", k[(r, c)])).collect();
-        s.push_str(&row.join(" "));
-        s.push('\n');
-    }
-    write_text(path, &s)
-}
-
-/// Writes a triangle mesh as binary little-endian PLY (float positions, int face lists).
-pub fn write_ply(path: &Path, mesh: &sixdope_geom::TriMesh) -> Result<(), SynthError> {
-    let mut out = Vec::new();
-    let header = format!(
-        "ply\nformat binary_little_endian 1.0\ncomment sixdope synth ground-truth mesh, object frame, metres\nelement vertex {}\nproperty float x\nproperty float y\nproperty float z\nelement face {}\nproperty list uchar int vertex_indices\nend_header\n",
-        mesh.vertices.len(),
-        mesh.faces.len()
-    );
-    out.extend_from_slice(header.as_bytes());
-    for v in &mesh.vertices {
-        for c in v.iter() {
-            out.extend_from_slice(&(*c as f32).to_le_bytes());
-        }
-    }
-    for f in &mesh.faces {
-        out.push(3);
-        for &i in f {
-            out.extend_from_slice(&(i as i32).to_le_bytes());
-        }
-    }
-    let mut file = std::fs::File::create(path).map_err(|e| IoError::os(path, e))?;
-    file.write_all(&out)
-        .map_err(|e| IoError::os(path, e).into())
 }
 
 /// Writes `points.xyz`: one `x y z` line per point, metres.

@@ -3,7 +3,7 @@
 //! sequence with its ground-truth mesh.
 
 use std::collections::HashMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::Arc;
 
 use sixdope_geom::{Image, TriMesh, Vec3};
@@ -354,162 +354,67 @@ fn builtin_can() -> RenderMesh {
     side
 }
 
-/// Minimal textured OBJ reader: `v`, `vt`, `f` (polygons fan-triangulated, negative indices
-/// allowed), `mtllib` and the first material's `map_Kd`. Normals are recomputed (area-weighted,
-/// welded across UV seams).
+/// Reads a textured OBJ through `sixdope_io::mesh::obj` (its MTL and `map_Kd` image). When the
+/// texture is missing and `untextured` is set, reads it again without texture and returns the
+/// reason as a warning. Normals are recomputed (area-weighted, welded across UV seams).
 fn load_obj(path: &Path, untextured: bool) -> Result<(RenderMesh, Vec<String>), SynthError> {
-    let text = std::fs::read_to_string(path)
-        .map_err(|e| SynthError::model(path, format!("cannot read: {e}")))?;
-    let dir = path.parent().unwrap_or(Path::new("."));
-    let mut verts: Vec<Vec3> = Vec::new();
-    let mut vts: Vec<[f32; 2]> = Vec::new();
-    let mut faces: Vec<[u32; 3]> = Vec::new();
-    let mut face_vt: Vec<[Option<u32>; 3]> = Vec::new();
-    let mut mtllibs: Vec<PathBuf> = Vec::new();
-    let bad = |line: usize, what: &str| SynthError::model(path, format!("line {line}: {what}"));
-    let resolve = |tok: &str, n: usize, line: usize| -> Result<u32, SynthError> {
-        let i: i64 = tok
-            .parse()
-            .map_err(|_| bad(line, &format!("bad index `{tok}`")))?;
-        let k = if i > 0 { i - 1 } else { n as i64 + i };
-        if k < 0 || k >= n as i64 {
-            return Err(bad(line, &format!("index {i} out of range (1..={n})")));
-        }
-        Ok(k as u32)
-    };
-    for (ln, raw) in text.lines().enumerate() {
-        let ln = ln + 1;
-        let line = raw.split('#').next().unwrap_or("").trim();
-        let mut it = line.split_whitespace();
-        let Some(tag) = it.next() else { continue };
-        match tag {
-            "v" => {
-                let c: Vec<f64> = it.take(3).map(|t| t.parse().unwrap_or(f64::NAN)).collect();
-                if c.len() != 3 || c.iter().any(|x| !x.is_finite()) {
-                    return Err(bad(ln, "vertex needs 3 finite numbers"));
-                }
-                verts.push(Vec3::new(c[0], c[1], c[2]));
-            }
-            "vt" => {
-                let c: Vec<f32> = it.take(2).map(|t| t.parse().unwrap_or(f32::NAN)).collect();
-                if c.is_empty() || c.iter().any(|x| !x.is_finite()) {
-                    return Err(bad(ln, "texture coordinate needs finite numbers"));
-                }
-                vts.push([c[0], c.get(1).copied().unwrap_or(0.0)]);
-            }
-            "f" => {
-                let mut corners = Vec::new();
-                for tok in it {
-                    let mut parts = tok.split('/');
-                    let v = resolve(parts.next().unwrap_or(""), verts.len(), ln)?;
-                    let vt = match parts.next() {
-                        Some(s) if !s.is_empty() => Some(resolve(s, vts.len(), ln)?),
-                        _ => None,
-                    };
-                    corners.push((v, vt));
-                }
-                if corners.len() < 3 {
-                    return Err(bad(ln, "face with fewer than 3 corners"));
-                }
-                for k in 1..corners.len() - 1 {
-                    let c = [corners[0], corners[k], corners[k + 1]];
-                    faces.push(c.map(|x| x.0));
-                    face_vt.push(c.map(|x| x.1));
-                }
-            }
-            "mtllib" => {
-                let name = line["mtllib".len()..].trim();
-                mtllibs.push(dir.join(name));
-            }
-            _ => {}
-        }
-    }
-    if faces.is_empty() {
-        return Err(SynthError::model(path, "no faces"));
-    }
+    use sixdope_io::mesh::obj::{ObjOptions, read_textured_obj, read_textured_obj_with};
     let mut warnings = Vec::new();
-    let has_uv = face_vt.iter().all(|c| c.iter().all(|x| x.is_some()));
-    let texture_path = find_map_kd(&mtllibs)?;
-    let problem = match (&texture_path, has_uv) {
-        (_, false) => Some("faces have no texture coordinates".to_string()),
-        (Err(why), true) => Some(why.clone()),
-        (Ok(_), true) => None,
-    };
-    let texture = match (problem, texture_path) {
-        (None, Ok(tp)) => Some(read_texture(&tp)?),
-        (Some(why), _) | (None, Err(why)) => {
+    let tm = match read_textured_obj(path) {
+        Ok(tm) => tm,
+        Err(strict) => {
             if !untextured {
                 return Err(SynthError::model(
                     path,
-                    format!("{why}; pass --untextured to render it in plain grey"),
+                    format!("{strict}; pass --untextured to render it in plain grey"),
                 ));
             }
-            warnings.push(format!("{}: {why}; rendering untextured", path.display()));
-            None
+            let opts = ObjOptions {
+                allow_untextured: true,
+                ..Default::default()
+            };
+            let tm = read_textured_obj_with(path, &opts)
+                .map_err(|e| SynthError::model(path, e.to_string()))?;
+            warnings.push(format!("{strict}; rendering untextured"));
+            tm
         }
     };
-    let textured = texture.is_some();
-    let texture = Arc::new(texture.unwrap_or_else(|| Texture::solid([170, 170, 170])));
-    let uvs = face_vt
-        .iter()
-        .map(|c| {
-            c.map(|x| match (textured, x) {
-                (true, Some(i)) => vts[i as usize],
-                _ => [0.5, 0.5],
-            })
-        })
-        .collect();
-    let normals = welded_normals(&verts, &faces);
+    let faces = tm.mesh.faces.clone();
+    let positions = tm.mesh.vertices.clone();
+    let (texture, uvs): (Texture, Vec<[[f32; 2]; 3]>) = match &tm.texture {
+        Some(img) if tm.uvs.len() == 3 * faces.len() => (
+            Texture::from_image(img),
+            tm.uvs.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
+        ),
+        Some(_) => {
+            return Err(SynthError::model(
+                path,
+                format!(
+                    "{} texture coordinates for {} faces (need 3 per face)",
+                    tm.uvs.len(),
+                    faces.len()
+                ),
+            ));
+        }
+        None => (
+            Texture::solid([170, 170, 170]),
+            vec![[[0.5, 0.5]; 3]; faces.len()],
+        ),
+    };
+    if faces.is_empty() {
+        return Err(SynthError::model(path, "no faces"));
+    }
+    let normals = welded_normals(&positions, &faces);
     Ok((
         RenderMesh {
-            positions: verts,
+            positions,
             faces,
             uvs,
             normals,
-            texture,
+            texture: Arc::new(texture),
         },
         warnings,
     ))
-}
-
-/// The `map_Kd` image of the first material that has one, or why there is none.
-fn find_map_kd(mtllibs: &[PathBuf]) -> Result<Result<PathBuf, String>, SynthError> {
-    if mtllibs.is_empty() {
-        return Ok(Err("the OBJ names no material library (mtllib)".into()));
-    }
-    for lib in mtllibs {
-        let Ok(text) = std::fs::read_to_string(lib) else {
-            return Ok(Err(format!(
-                "material library {} is missing",
-                lib.display()
-            )));
-        };
-        for line in text.lines() {
-            let line = line.trim();
-            if let Some(rest) = line.strip_prefix("map_Kd") {
-                // Options such as `-s 1 1 1` may precede the file name: take the last token.
-                let name = rest.split_whitespace().last().unwrap_or("");
-                if !name.is_empty() {
-                    let p = lib.parent().unwrap_or(Path::new(".")).join(name);
-                    if !p.is_file() {
-                        return Ok(Err(format!("texture image {} is missing", p.display())));
-                    }
-                    return Ok(Ok(p));
-                }
-            }
-        }
-    }
-    Ok(Err("no material has a texture image (map_Kd)".into()))
-}
-
-fn read_texture(path: &Path) -> Result<Texture, SynthError> {
-    let img = image::open(path)
-        .map_err(|e| SynthError::model(path, format!("cannot decode texture: {e}")))?
-        .into_rgb8();
-    let (w, h) = (img.width() as usize, img.height() as usize);
-    let px: Vec<[u8; 3]> = img.pixels().map(|p| p.0).collect();
-    let im = Image::from_vec(w, h, px).map_err(|e| SynthError::model(path, e.to_string()))?;
-    Ok(Texture::from_image(&im))
 }
 
 /// Area-weighted vertex normals, welded across vertices that share a position (UV seams), given
@@ -605,7 +510,7 @@ mod tests {
         assert_eq!(o.warnings.len(), 1);
         std::fs::write(dir.path().join("q.mtl"), "newmtl m\nmap_Kd tex.png\n").unwrap();
         let e = SynthObject::load_obj(&obj, false).unwrap_err().to_string();
-        assert!(e.contains("tex.png") && e.contains("missing"), "{e}");
+        assert!(e.contains("tex.png") && e.contains("--untextured"), "{e}");
         image::RgbImage::from_pixel(4, 4, image::Rgb([9, 8, 7]))
             .save(dir.path().join("tex.png"))
             .unwrap();
@@ -622,7 +527,7 @@ mod tests {
         );
         std::fs::write(&obj, "v 0 0 0\nf 1 2 3\n").unwrap();
         let e = SynthObject::load_obj(&obj, true).unwrap_err().to_string();
-        assert!(e.contains("line 2") && e.contains("out of range"), "{e}");
+        assert!(e.contains("q.obj"), "{e}");
         let e = SynthObject::load_obj(&dir.path().join("none.obj"), true).unwrap_err();
         assert!(e.to_string().contains("none.obj"));
     }

@@ -85,9 +85,9 @@ pub fn write_contact_sheet(
                     [40, 255, 40]
                 } else if m {
                     [
-                        (c[0] as f32 * 0.6) as u8,
-                        (c[1] as f32 * 0.6 + 0.4 * 255.0) as u8,
-                        (c[2] as f32 * 0.6) as u8,
+                        (c[0] as f32 * 0.7) as u8,
+                        (c[1] as f32 * 0.7 + 0.3 * 255.0) as u8,
+                        (c[2] as f32 * 0.7) as u8,
                     ]
                 } else {
                     c

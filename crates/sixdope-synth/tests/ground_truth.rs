@@ -393,42 +393,37 @@ fn same_seed_same_bytes_and_files_read_back() {
         .to_string();
     assert!(e.contains("already holds"), "{e}");
 
-    // Poses, depth, masks and intrinsics read back equal to the in-memory frames.
+    // The sequence reads back through the YCBInEOAT reader equal to the in-memory frames.
     let s = Synthesizer::new(&cfg).unwrap();
-    let poses = sixdope_io::pose::read_pose_dir(&a.path().join("annotated_poses")).unwrap();
-    assert_eq!(poses.len(), 6);
-    for (i, (stem, p)) in poses.iter().enumerate() {
-        assert_eq!(stem, &format!("{i:06}"));
+    let seq = sixdope_io::open_sequence(a.path(), &sixdope_io::OpenOptions::default()).unwrap();
+    assert_eq!(seq.len(), 6);
+    assert_eq!(seq.camera(), s.camera());
+    for i in 0..6 {
+        let (r, f) = (seq.frame(i).unwrap(), s.frame(i));
+        assert_eq!(r.stem, format!("{i:06}"));
         // Pose files hold 19 significant digits; the reader re-orthonormalises the rotation (an
         // SVD), which moves entries by a few units in the last place, never more.
-        let diff = (p.to_matrix() - s.pose(i).unwrap().to_matrix()).abs().max();
+        let gt = r.gt_pose.expect("annotated pose");
+        let diff = (gt.to_matrix() - f.pose.to_matrix()).abs().max();
         assert!(diff < 1e-14, "frame {i}: {diff}");
-        let f = s.frame(i);
-        let d = image::open(a.path().join(format!("depth/{stem}.png")))
-            .unwrap()
-            .into_luma16();
-        let m = image::open(a.path().join(format!("masks/{stem}.png")))
-            .unwrap()
-            .into_luma8();
-        let rgb = image::open(a.path().join(format!("rgb/{stem}.png")))
-            .unwrap()
-            .into_rgb8();
-        for (k, px) in d.pixels().enumerate() {
+        assert_eq!(r.rgb, f.rgb, "frame {i}");
+        assert_eq!(r.mask.as_ref(), Some(&f.mask), "frame {i}");
+        for (k, (&z, &zf)) in r
+            .depth
+            .as_slice()
+            .iter()
+            .zip(f.depth.as_slice())
+            .enumerate()
+        {
             assert_eq!(
-                px[0] as f32 / 1000.0,
-                (f.depth.as_slice()[k] * 1000.0).round() / 1000.0
+                (z * 1000.0).round(),
+                (zf * 1000.0).round(),
+                "frame {i} pixel {k}"
             );
-            assert_eq!(m.as_raw()[k] == 255, f.mask.as_slice()[k]);
-            assert_eq!(rgb.as_raw()[3 * k..3 * k + 3], f.rgb.as_slice()[k]);
         }
     }
-    let k = std::fs::read_to_string(a.path().join("cam_K.txt")).unwrap();
-    let nums: Vec<f64> = k.split_whitespace().map(|t| t.parse().unwrap()).collect();
-    let cam = s.camera();
-    assert_eq!(
-        nums,
-        vec![cam.fx, 0.0, cam.cx, 0.0, cam.fy, cam.cy, 0.0, 0.0, 1.0]
-    );
+    let poses = sixdope_io::pose::read_pose_dir(&a.path().join("annotated_poses")).unwrap();
+    assert_eq!(poses.len(), 6);
     let pts = sixdope_io::mesh::read_points_xyz(&a.path().join("points.xyz")).unwrap();
     assert_eq!(pts.len(), cfg.points);
     let meta: serde_json::Value =

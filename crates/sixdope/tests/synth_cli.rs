@@ -69,6 +69,26 @@ fn writes_a_small_sequence_with_preview() {
     assert!(!out.join("rgb/000004.png").exists());
     let poses = sixdope_io::pose::read_pose_dir(&out.join("annotated_poses")).expect("poses");
     assert_eq!(poses.len(), 4);
+    // `sixdope eval` of the ground truth against itself scores 100 / 100.
+    let gt = out.join("annotated_poses");
+    let e = Command::new(env!("CARGO_BIN_EXE_sixdope"))
+        .args([
+            "eval",
+            "--json",
+            "--gt",
+            gt.to_str().expect("utf-8"),
+            "--pred",
+            gt.to_str().expect("utf-8"),
+        ])
+        .args(["--model", out.join("points.xyz").to_str().expect("utf-8")])
+        .output()
+        .expect("run eval");
+    assert!(e.status.success(), "{}", stderr(&e));
+    let j: serde_json::Value = serde_json::from_slice(&e.stdout).expect("eval json");
+    for k in ["add_auc", "adds_auc"] {
+        let v = j[k].as_f64().expect("number");
+        assert!((v - 100.0).abs() < 1e-9, "{k} = {v}");
+    }
     // A second run into the same folder is refused, unless --force.
     let again = [
         "--out", o_str, "--frames", "2", "--width", "160", "--height", "120",
