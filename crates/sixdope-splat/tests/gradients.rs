@@ -270,3 +270,25 @@ fn gradients_match_finite_differences_in_a_scaled_roi() {
     let model = common::random_scene(&cam, 10, (2.0, 6.0), 909);
     check_scene(&model, &cam, 7);
 }
+
+#[test]
+fn backward_is_deterministic_across_thread_counts() {
+    let cam = common::camera(80, 64, 70.0, 4);
+    let model = common::random_scene(&cam, 150, (1.0, 8.0), 44);
+    let g = weights(80, 64, Out::Color, 1);
+    let mut g2 = weights(80, 64, Out::Distortion, 2);
+    g2.color = g.color.clone();
+    let run = |n: usize| {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(n)
+            .build()
+            .unwrap();
+        pool.install(|| {
+            let r = CpuBackend.forward(&model, &cam).unwrap();
+            CpuBackend.backward(&model, &cam, &r, &g2).unwrap()
+        })
+    };
+    let a = run(1);
+    assert_eq!(a, run(3));
+    assert!(a.camera.norm() > 0.0);
+}
