@@ -371,7 +371,6 @@ fn load_obj(path: &Path, untextured: bool) -> Result<(RenderMesh, Vec<String>), 
             }
             let opts = ObjOptions {
                 allow_untextured: true,
-                ..Default::default()
             };
             let tm = read_textured_obj_with(path, &opts)
                 .map_err(|e| SynthError::model(path, e.to_string()))?;
