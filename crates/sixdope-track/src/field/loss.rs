@@ -1,0 +1,417 @@
+//! The per-view training loss of the object field and its per-pixel gradients (for
+//! [`sixdope_splat::OutputGrads`]):
+//!
+//! `L = w_rgb [(1 - lambda) L1_mask + lambda (1 - SSIM_mask)] + w_depth L_depth + w_mask L_mask
+//!      + w_normal L_normal + w_dist L_dist`
+//!
+//! - `L1_mask`: mean over mask pixels and channels of `|c - C|` (rendered colour `c` is
+//!   premultiplied, i.e. over black);
+//! - `SSIM_mask`: mean over channels of the SSIM (7x7 box window, clipped at borders) averaged over
+//!   mask pixels, comparing `c` with the observation composited over black (`C` in the mask, 0
+//!   outside);
+//! - `L_depth`: mean over valid masked depth pixels of `|depth/alpha - D|` (metres), where
+//!   `alpha >= ALPHA_MIN` and the residual is below `depth_trunc` (robust to edges);
+//! - `L_mask`: mean over the crop of `|alpha - M|`;
+//! - `L_normal`: mean over pixels with an observed normal `N` (camera frame, from the observed
+//!   depth) of `1 - n . N`, `n` the alpha-blended rendered normal;
+//! - `L_dist`: mean over the crop of the 2DGS depth distortion (metres).
+
+use sixdope_geom::{Image, Vec3};
+use sixdope_splat::{OutputGrads, RenderOutput};
+
+/// Pixels whose rendered opacity is below this take no part in the depth term.
+pub const ALPHA_MIN: f64 = 0.05;
+/// Half-width of the SSIM box window (7x7).
+pub const SSIM_RADIUS: usize = 3;
+const C1: f64 = 1e-4;
+const C2: f64 = 9e-4;
+
+/// Weights of the loss terms (see the module docs).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LossWeights {
+    /// Weight of the photometric term.
+    pub rgb: f64,
+    /// SSIM share `lambda` of the photometric term.
+    pub ssim_lambda: f64,
+    /// Weight of the depth L1 (per metre).
+    pub depth: f64,
+    /// Depth residuals above this (metres) are ignored.
+    pub depth_trunc: f64,
+    /// Weight of the mask/alpha L1.
+    pub mask: f64,
+    /// Weight of the normal consistency.
+    pub normal: f64,
+    /// Weight of the depth distortion (per metre).
+    pub distortion: f64,
+    /// Compare colour and normals only where the render already covers the mask
+    /// (`alpha >= 0.5`): used to register a new view against a partial model, whose missing
+    /// parts must not pull the pose.
+    pub covered_only: bool,
+}
+
+impl Default for LossWeights {
+    fn default() -> Self {
+        Self {
+            rgb: 1.0,
+            ssim_lambda: 0.2,
+            depth: 20.0,
+            depth_trunc: 0.03,
+            mask: 0.3,
+            normal: 0.05,
+            distortion: 10.0,
+            covered_only: false,
+        }
+    }
+}
+
+/// The observation a view is compared with, at the rendered (crop) resolution.
+#[derive(Debug, Clone)]
+pub struct Target {
+    /// Colour in `[0, 1]`.
+    pub color: Image<[f64; 3]>,
+    /// Depth, metres (0 = invalid).
+    pub depth: Image<f64>,
+    /// Object mask.
+    pub mask: Image<bool>,
+    /// Camera-frame unit normals from the observed depth (inside the mask), `None` elsewhere.
+    pub normal: Image<Option<Vec3>>,
+}
+
+/// The loss terms of one view (unweighted) and the weighted total.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct LossParts {
+    /// `L1_mask`.
+    pub l1: f64,
+    /// `1 - SSIM_mask`.
+    pub dssim: f64,
+    /// `L_depth`, metres.
+    pub depth: f64,
+    /// `L_mask`.
+    pub mask: f64,
+    /// `L_normal`.
+    pub normal: f64,
+    /// `L_dist`, metres.
+    pub distortion: f64,
+    /// Weighted sum.
+    pub total: f64,
+}
+
+/// Box sums over `(2r+1)^2` windows clipped to the image.
+fn box_sum(v: &[f64], w: usize, h: usize, r: usize) -> Vec<f64> {
+    let mut tmp = vec![0.0; w * h];
+    for y in 0..h {
+        let row = &v[y * w..(y + 1) * w];
+        let mut pre = vec![0.0; w + 1];
+        for x in 0..w {
+            pre[x + 1] = pre[x] + row[x];
+        }
+        for x in 0..w {
+            let (a, b) = (x.saturating_sub(r), (x + r + 1).min(w));
+            tmp[y * w + x] = pre[b] - pre[a];
+        }
+    }
+    let mut out = vec![0.0; w * h];
+    let mut pre = vec![0.0; h + 1];
+    for x in 0..w {
+        for y in 0..h {
+            pre[y + 1] = pre[y] + tmp[y * w + x];
+        }
+        for y in 0..h {
+            let (a, b) = (y.saturating_sub(r), (y + r + 1).min(h));
+            out[y * w + x] = pre[b] - pre[a];
+        }
+    }
+    out
+}
+
+/// Weighted mean SSIM `sum_q wq S_q` of one channel and its gradient with respect to `x`.
+fn ssim_weighted(x: &[f64], y: &[f64], wq: &[f64], w: usize, h: usize) -> (f64, Vec<f64>) {
+    let r = SSIM_RADIUS;
+    let n = box_sum(&vec![1.0; w * h], w, h, r);
+    let sx = box_sum(x, w, h, r);
+    let sy = box_sum(y, w, h, r);
+    let xx: Vec<f64> = x.iter().map(|v| v * v).collect();
+    let yy: Vec<f64> = y.iter().map(|v| v * v).collect();
+    let xy: Vec<f64> = x.iter().zip(y).map(|(a, b)| a * b).collect();
+    let sxx = box_sum(&xx, w, h, r);
+    let syy = box_sum(&yy, w, h, r);
+    let sxy = box_sum(&xy, w, h, r);
+    let mut value = 0.0;
+    let (mut a, mut b, mut c) = (vec![0.0; w * h], vec![0.0; w * h], vec![0.0; w * h]);
+    for q in 0..w * h {
+        if wq[q] == 0.0 {
+            continue;
+        }
+        let nq = n[q];
+        let (mx, my) = (sx[q] / nq, sy[q] / nq);
+        let (exx, eyy, exy) = (sxx[q] / nq, syy[q] / nq, sxy[q] / nq);
+        let a1 = 2.0 * mx * my + C1;
+        let a2 = 2.0 * (exy - mx * my) + C2;
+        let b1 = mx * mx + my * my + C1;
+        let b2 = (exx - mx * mx) + (eyy - my * my) + C2;
+        let s = a1 * a2 / (b1 * b2);
+        value += wq[q] * s;
+        let d_mx = s * (2.0 * my / a1 - 2.0 * my / a2 - 2.0 * mx / b1 + 2.0 * mx / b2);
+        let d_exx = -s / b2;
+        let d_exy = 2.0 * s / a2;
+        a[q] = wq[q] * d_mx / nq;
+        b[q] = wq[q] * d_exx / nq;
+        c[q] = wq[q] * d_exy / nq;
+    }
+    let (ba, bb, bc) = (
+        box_sum(&a, w, h, r),
+        box_sum(&b, w, h, r),
+        box_sum(&c, w, h, r),
+    );
+    let grad = (0..w * h)
+        .map(|p| ba[p] + 2.0 * x[p] * bb[p] + y[p] * bc[p])
+        .collect();
+    (value, grad)
+}
+
+/// Loss of one view and, when `with_grad`, `dL/d(output)` for the backward pass.
+/// `out` and `target` must have the same size (checked by the caller).
+pub fn view_loss(
+    out: &RenderOutput,
+    target: &Target,
+    wts: &LossWeights,
+    with_grad: bool,
+) -> (LossParts, Option<OutputGrads>) {
+    let (w, h) = target.mask.size();
+    let np = (w * h).max(1) as f64;
+    let used: Vec<bool> = target
+        .mask
+        .as_slice()
+        .iter()
+        .zip(out.alpha.as_slice())
+        .map(|(&m, &a)| m && (!wts.covered_only || a >= 0.5))
+        .collect();
+    let mask = target.mask.as_slice();
+    let n_mask = used.iter().filter(|&&m| m).count().max(1) as f64;
+    let mut g = with_grad.then(|| OutputGrads::zeros(w, h));
+    let mut parts = LossParts::default();
+
+    // Photometric L1 inside the mask.
+    let l1_scale = wts.rgb * (1.0 - wts.ssim_lambda) / (3.0 * n_mask);
+    for y in 0..h {
+        for x in 0..w {
+            if !used[y * w + x] {
+                continue;
+            }
+            let (c, t) = (out.color[(x, y)], target.color[(x, y)]);
+            for k in 0..3 {
+                let d = c[k] - t[k];
+                parts.l1 += d.abs();
+                if let Some(g) = g.as_mut() {
+                    g.color[(x, y)][k] += l1_scale * d.signum();
+                }
+            }
+        }
+    }
+    parts.l1 /= 3.0 * n_mask;
+
+    // SSIM inside the mask (observation over black).
+    if wts.ssim_lambda > 0.0 {
+        let wq: Vec<f64> = used
+            .iter()
+            .map(|&m| if m { 1.0 / n_mask } else { 0.0 })
+            .collect();
+        let mut ssim = 0.0;
+        for k in 0..3 {
+            let xs: Vec<f64> = out.color.as_slice().iter().map(|c| c[k]).collect();
+            let ys: Vec<f64> = target
+                .color
+                .as_slice()
+                .iter()
+                .zip(mask)
+                .map(|(c, &m)| if m { c[k] } else { 0.0 })
+                .collect();
+            let (v, gr) = ssim_weighted(&xs, &ys, &wq, w, h);
+            ssim += v / 3.0;
+            if let Some(g) = g.as_mut() {
+                let s = -wts.rgb * wts.ssim_lambda / 3.0;
+                for (px, gv) in g.color.as_mut_slice().iter_mut().zip(&gr) {
+                    px[k] += s * gv;
+                }
+            }
+        }
+        parts.dssim = 1.0 - ssim;
+    }
+
+    // Depth, mask, normals, distortion.
+    let n_depth = (0..w * h)
+        .filter(|&i| mask[i] && target.depth.as_slice()[i] > 0.0)
+        .count()
+        .max(1) as f64;
+    let n_normal = target
+        .normal
+        .as_slice()
+        .iter()
+        .zip(&used)
+        .filter(|(n, u)| n.is_some() && **u)
+        .count()
+        .max(1) as f64;
+    for y in 0..h {
+        for x in 0..w {
+            let a = out.alpha[(x, y)];
+            let m = target.mask[(x, y)];
+            let dt = target.depth[(x, y)];
+            if m && dt > 0.0 && a >= ALPHA_MIN {
+                let dr = out.depth[(x, y)];
+                let e = dr / a - dt;
+                if e.abs() < wts.depth_trunc {
+                    parts.depth += e.abs();
+                    if let Some(g) = g.as_mut() {
+                        let s = wts.depth * e.signum() / n_depth;
+                        g.depth[(x, y)] += s / a;
+                        g.alpha[(x, y)] += -s * dr / (a * a);
+                    }
+                }
+            }
+            let mt = if m { 1.0 } else { 0.0 };
+            parts.mask += (a - mt).abs();
+            if let Some(g) = g.as_mut() {
+                g.alpha[(x, y)] += wts.mask * (a - mt).signum() / np;
+            }
+            if let Some(nt) = target.normal[(x, y)].filter(|_| used[y * w + x]) {
+                let n = out.normal[(x, y)];
+                parts.normal += 1.0 - (n[0] * nt.x + n[1] * nt.y + n[2] * nt.z);
+                if let Some(g) = g.as_mut() {
+                    let s = -wts.normal / n_normal;
+                    g.normal[(x, y)] = [s * nt.x, s * nt.y, s * nt.z];
+                }
+            }
+            parts.distortion += out.distortion[(x, y)];
+            if let Some(g) = g.as_mut() {
+                g.distortion[(x, y)] = wts.distortion / np;
+            }
+        }
+    }
+    parts.depth /= n_depth;
+    parts.mask /= np;
+    parts.normal /= n_normal;
+    parts.distortion /= np;
+    parts.total = wts.rgb * ((1.0 - wts.ssim_lambda) * parts.l1 + wts.ssim_lambda * parts.dssim)
+        + wts.depth * parts.depth
+        + wts.mask * parts.mask
+        + wts.normal * parts.normal
+        + wts.distortion * parts.distortion;
+    (parts, g)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    fn random_case(w: usize, h: usize, seed: u64) -> (RenderOutput, Target) {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let mut r = |a: f64, b: f64| rng.random_range(a..b);
+        let alpha = Image::from_fn(w, h, |_, _| 0.0);
+        let mut out = RenderOutput {
+            color: Image::filled(w, h, [0.0; 3]),
+            alpha,
+            depth: Image::filled(w, h, 0.0),
+            normal: Image::filled(w, h, [0.0; 3]),
+            median_depth: Image::filled(w, h, 0.0),
+            distortion: Image::filled(w, h, 0.0),
+        };
+        let mut target = Target {
+            color: Image::filled(w, h, [0.0; 3]),
+            depth: Image::filled(w, h, 0.0),
+            mask: Image::filled(w, h, false),
+            normal: Image::filled(w, h, None),
+        };
+        for y in 0..h {
+            for x in 0..w {
+                let a = r(0.1, 0.99);
+                out.alpha[(x, y)] = a;
+                out.color[(x, y)] = [r(0.0, 1.0), r(0.0, 1.0), r(0.0, 1.0)];
+                out.depth[(x, y)] = a * r(0.49, 0.51);
+                out.normal[(x, y)] = [r(-0.5, 0.5), r(-0.5, 0.5), r(-1.0, -0.2)];
+                out.distortion[(x, y)] = r(0.0, 1e-3);
+                let m = r(0.0, 1.0) < 0.7;
+                target.mask[(x, y)] = m;
+                target.color[(x, y)] = [r(0.0, 1.0), r(0.0, 1.0), r(0.0, 1.0)];
+                if m && r(0.0, 1.0) < 0.8 {
+                    target.depth[(x, y)] = r(0.49, 0.51);
+                    target.normal[(x, y)] = Some(Vec3::new(r(-0.3, 0.3), 0.1, -1.0).normalize());
+                }
+            }
+        }
+        (out, target)
+    }
+
+    /// Every per-pixel gradient against central differences of the loss.
+    #[test]
+    fn gradients_match_finite_differences() {
+        let (w, h) = (9, 8);
+        let (out, target) = random_case(w, h, 3);
+        let wts = LossWeights::default();
+        let (_, g) = view_loss(&out, &target, &wts, true);
+        let g = g.unwrap();
+        let eps = 1e-7;
+        let f = |o: &RenderOutput| view_loss(o, &target, &wts, false).0.total;
+        let mut worst: f64 = 0.0;
+        let mut check = |analytic: f64, plus: &RenderOutput, minus: &RenderOutput| {
+            let num = (f(plus) - f(minus)) / (2.0 * eps);
+            let err = (num - analytic).abs() / (1e-6 + num.abs().max(analytic.abs()));
+            worst = worst.max(if (num - analytic).abs() < 1e-6 {
+                0.0
+            } else {
+                err
+            });
+        };
+        for y in 0..h {
+            for x in 0..w {
+                for k in 0..3 {
+                    let (mut p, mut m) = (out.clone(), out.clone());
+                    p.color[(x, y)][k] += eps;
+                    m.color[(x, y)][k] -= eps;
+                    check(g.color[(x, y)][k], &p, &m);
+                    let (mut p, mut m) = (out.clone(), out.clone());
+                    p.normal[(x, y)][k] += eps;
+                    m.normal[(x, y)][k] -= eps;
+                    check(g.normal[(x, y)][k], &p, &m);
+                }
+                let (mut p, mut m) = (out.clone(), out.clone());
+                p.alpha[(x, y)] += eps;
+                m.alpha[(x, y)] -= eps;
+                check(g.alpha[(x, y)], &p, &m);
+                let (mut p, mut m) = (out.clone(), out.clone());
+                p.depth[(x, y)] += eps;
+                m.depth[(x, y)] -= eps;
+                check(g.depth[(x, y)], &p, &m);
+                let (mut p, mut m) = (out.clone(), out.clone());
+                p.distortion[(x, y)] += eps;
+                m.distortion[(x, y)] -= eps;
+                check(g.distortion[(x, y)], &p, &m);
+            }
+        }
+        assert!(worst < 1e-4, "worst relative gradient error {worst}");
+    }
+
+    #[test]
+    fn ssim_of_identical_images_is_one_and_loss_zero() {
+        let (w, h) = (12, 10);
+        let (mut out, target) = random_case(w, h, 5);
+        for y in 0..h {
+            for x in 0..w {
+                let m = target.mask[(x, y)];
+                out.alpha[(x, y)] = if m { 1.0 } else { 0.0 };
+                out.color[(x, y)] = if m { target.color[(x, y)] } else { [0.0; 3] };
+                out.depth[(x, y)] = if m { target.depth[(x, y)] } else { 0.0 };
+                let n = target.normal[(x, y)].unwrap_or_else(Vec3::zeros);
+                out.normal[(x, y)] = [n.x, n.y, n.z];
+                out.distortion[(x, y)] = 0.0;
+            }
+        }
+        let (p, _) = view_loss(&out, &target, &LossWeights::default(), false);
+        assert!(
+            p.dssim.abs() < 1e-12 && p.l1 == 0.0 && p.mask == 0.0,
+            "{p:?}"
+        );
+        assert!(p.depth.abs() < 1e-12 && p.normal.abs() < 1e-12, "{p:?}");
+        assert!(p.total.abs() < 1e-10);
+    }
+}

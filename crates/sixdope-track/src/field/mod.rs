@@ -1,0 +1,440 @@
+//! The Gaussian Object Field of 6DOPE-GS (paper Secs. 3.2-3.4): a 2D Gaussian Splatting model of
+//! the object, built on the fly from the tracker's keyframes, optimized jointly with their poses
+//! (se(3) deltas, keyframe 0 fixed as the gauge), with dynamic keyframe selection (icosahedron
+//! anchors, largest mask per anchor, median + 3 MAD outlier rejection), opacity-percentile
+//! pruning and a final pose refinement of every keyframe against the frozen field.
+//!
+//! Frames: "object" is the world frame of the splats; a keyframe pose is `T_cam_obj`
+//! ([`sixdope_geom::ObjectInCamera`] as a bare [`Se3`]). Units are metres and radians.
+//!
+//! Use [`ObjectField`] directly (synchronous: [`ObjectField::run_round`]) or through a
+//! [`FieldWorker`] that owns it in its own thread, receives keyframes over a channel and sends
+//! refined poses back without ever blocking the tracker.
+
+mod init;
+pub mod loss;
+mod round;
+pub mod selection;
+pub mod worker;
+
+#[cfg(test)]
+mod tests;
+
+use std::time::Duration;
+
+use sixdope_geom::{Image, PinholeCamera, Se3};
+use sixdope_splat::{Backend, CpuBackend, RenderCamera, RenderOutput, Roi, SplatError, SplatModel};
+
+pub use loss::LossWeights;
+pub use worker::{FieldEvent, FieldWorker, WorkerConfig};
+
+/// Errors of the object field.
+#[derive(Debug, thiserror::Error)]
+pub enum FieldError {
+    /// A keyframe whose images disagree in size with each other or with its camera.
+    #[error("keyframe {id}: {reason}")]
+    BadKeyframe {
+        /// Keyframe id.
+        id: usize,
+        /// What is wrong.
+        reason: String,
+    },
+    /// A keyframe without enough valid depth inside its mask (it is skipped).
+    #[error("keyframe {id} has only {valid} valid depth pixels inside its mask (need {needed})")]
+    NoValidDepth {
+        /// Keyframe id.
+        id: usize,
+        /// Valid masked depth pixels found.
+        valid: usize,
+        /// Minimum required ([`FieldConfig::min_valid_depth_pixels`]).
+        needed: usize,
+    },
+    /// A keyframe id that was already added.
+    #[error("keyframe {0} was already added")]
+    DuplicateKeyframe(usize),
+    /// A round cannot run yet (no keyframes, or no splats could be initialised).
+    #[error("cannot run a round: {0}")]
+    NotReady(String),
+    /// The round produced NaN / diverged; it was dropped and the previous field kept.
+    #[error("round dropped: {0}")]
+    Diverged(String),
+    /// An error of the rasterizer (bad camera or model).
+    #[error("rasterizer: {0}")]
+    Splat(#[from] SplatError),
+    /// The worker thread is gone.
+    #[error("the field worker thread has stopped")]
+    WorkerGone,
+}
+
+/// Settings of the object field. Defaults suit a 640x480 RGB-D view of an object of about
+/// 10-20 cm at 0.4-1 m and a CPU budget of a few seconds per round.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FieldConfig {
+    /// Largest side (pixels) of the object-centric crop that is rendered; the ROI (mask bounding
+    /// box plus margin) is downscaled to fit.
+    pub max_crop: usize,
+    /// Margin added around the mask bounding box, as a fraction of its larger side.
+    pub crop_margin: f64,
+    /// Voxel size (metres) of the initial point cloud (one splat per voxel).
+    pub init_voxel: f64,
+    /// Pixel stride when back-projecting a keyframe's depth for initialisation.
+    pub init_stride: usize,
+    /// Initial opacity of new splats, in (0, 1).
+    pub init_opacity: f64,
+    /// Keyframes with fewer valid depth pixels inside the mask are skipped.
+    pub min_valid_depth_pixels: usize,
+    /// Optimization steps (one keyframe view per step) of the joint splat + pose phase.
+    pub iterations: usize,
+    /// Pose-only steps per keyframe of the final refinement against the frozen field.
+    pub refine_iterations: usize,
+    /// Pose-only steps that register a newly selected view against the splats so far (on the
+    /// pixels they cover) before the model grows from it.
+    pub register_iterations: usize,
+    /// Splat learning rates (means in metres per step).
+    pub lr: sixdope_splat::LearningRates,
+    /// Pose learning rate of the translation part, metres per step (0 freezes the poses).
+    pub pose_lr_translation: f64,
+    /// Pose learning rate of the rotation part, radians per step.
+    pub pose_lr_rotation: f64,
+    /// Loss weights.
+    pub loss: LossWeights,
+    /// Icosahedron subdivision level of the selection anchors (0: 12 vertices + 20 face centres).
+    pub anchor_level: usize,
+    /// Dynamic keyframe selection on; off (`--no-kf-selection`) trains on every keyframe.
+    pub keyframe_selection: bool,
+    /// Views whose loss exceeds `median + mad_k * MAD` are excluded from the update and flagged.
+    pub mad_k: f64,
+    /// Lower bound of the MAD as a fraction of the median loss, so that near-identical losses do
+    /// not turn ordinary views into outliers.
+    pub mad_floor: f64,
+    /// Density control every this many steps (densify + prune + caps); 0 disables it.
+    pub density_every: usize,
+    /// No densification after this fraction of the iterations.
+    pub densify_until: f64,
+    /// Mean positional gradient (loss per pixel of the crop) above which splats are densified.
+    pub densify_grad: f64,
+    /// Opacity-percentile pruning (6DOPE-GS): threshold tau of the 95th percentile.
+    pub prune_tau: f64,
+    /// Fraction pruned per pruning step (5 %).
+    pub prune_fraction: f64,
+    /// `--vanilla-pruning`: prune by an absolute opacity threshold instead of the percentile.
+    pub vanilla_pruning: bool,
+    /// Absolute opacity threshold of vanilla pruning.
+    pub vanilla_threshold: f64,
+    /// Scale cap as a fraction of the object radius.
+    pub max_scale_fraction: f64,
+    /// Cap on the number of splats.
+    pub max_splats: usize,
+    /// A round whose keyframe pose changes exceed this translation (metres) is dropped.
+    pub max_pose_change_translation: f64,
+    /// A round whose keyframe pose changes exceed this rotation (radians) is dropped.
+    pub max_pose_change_rotation: f64,
+    /// Seed of the view order.
+    pub seed: u64,
+}
+
+impl Default for FieldConfig {
+    fn default() -> Self {
+        Self {
+            max_crop: 96,
+            crop_margin: 0.1,
+            init_voxel: 0.005,
+            init_stride: 2,
+            init_opacity: 0.8,
+            min_valid_depth_pixels: 100,
+            iterations: 150,
+            refine_iterations: 20,
+            register_iterations: 30,
+            lr: sixdope_splat::LearningRates {
+                means: 1e-4,
+                quats: 2e-3,
+                log_scales: 5e-3,
+                opacity_logits: 5e-2,
+                f_dc: 1e-2,
+            },
+            pose_lr_translation: 1e-3,
+            pose_lr_rotation: 1e-2,
+            loss: LossWeights::default(),
+            anchor_level: 0,
+            keyframe_selection: true,
+            mad_k: 3.0,
+            mad_floor: 0.1,
+            density_every: 100,
+            densify_until: 0.7,
+            densify_grad: 2e-4,
+            prune_tau: 0.6,
+            prune_fraction: 0.05,
+            vanilla_pruning: false,
+            vanilla_threshold: 0.05,
+            max_scale_fraction: 0.1,
+            max_splats: 50_000,
+            max_pose_change_translation: 0.05,
+            max_pose_change_rotation: 0.35,
+            seed: 7,
+        }
+    }
+}
+
+/// A keyframe as handed over by the tracker.
+#[derive(Debug, Clone)]
+pub struct KeyframeInput {
+    /// The tracker's keyframe id (unique).
+    pub id: usize,
+    /// Colour image.
+    pub rgb: Image<[u8; 3]>,
+    /// Depth, metres (0 / non-finite = invalid).
+    pub depth: Image<f32>,
+    /// Object mask.
+    pub mask: Image<bool>,
+    /// Intrinsics (OpenCV) of the full image.
+    pub camera: PinholeCamera,
+    /// Current estimate of the object-in-camera pose `T_cam_obj`.
+    pub t_cam_obj: Se3,
+}
+
+/// A keyframe inside the field: its crop at the rendered resolution and its current pose.
+#[derive(Debug, Clone)]
+pub(crate) struct Keyframe {
+    pub id: usize,
+    pub camera: PinholeCamera,
+    pub roi: Roi,
+    pub t_cam_obj: Se3,
+    /// Number of mask pixels in the full image (selection criterion).
+    pub mask_area: usize,
+    pub target: loss::Target,
+    /// Full-resolution input, kept for initialisation of new splats.
+    pub input: KeyframeInput,
+}
+
+/// What a round did.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct RoundReport {
+    /// Round number (1 = first).
+    pub round: usize,
+    /// Ids of the keyframes trained on (after selection).
+    pub selected: Vec<usize>,
+    /// Ids flagged as outliers (loss beyond median + k MAD) at least once in the round.
+    pub flagged: Vec<usize>,
+    /// Refined `T_cam_obj` of every keyframe (id, pose).
+    pub poses: Vec<(usize, Se3)>,
+    /// Splats after the round.
+    pub splats: usize,
+    /// Mean per-view loss at the first and the last 10 % of the joint phase.
+    pub loss_start: f64,
+    /// See `loss_start`.
+    pub loss_end: f64,
+    /// Wall time of the round.
+    pub duration: Duration,
+    /// Warnings (e.g. skipped keyframes).
+    pub warnings: Vec<String>,
+}
+
+/// The Gaussian Object Field: splats in the object frame plus the keyframes it was built from.
+pub struct ObjectField {
+    config: FieldConfig,
+    keyframes: Vec<Keyframe>,
+    model: SplatModel,
+    rounds: usize,
+    /// Object centre (object frame) and radius (metres), from the initial cloud.
+    centre: sixdope_geom::Vec3,
+    radius: f64,
+    /// Keyframes added since the last round.
+    pending: usize,
+    #[cfg(test)]
+    pub(crate) inject_nan_at: Option<usize>,
+}
+
+impl ObjectField {
+    /// An empty field.
+    pub fn new(config: FieldConfig) -> Self {
+        Self {
+            config,
+            keyframes: Vec::new(),
+            model: SplatModel::new(),
+            rounds: 0,
+            centre: sixdope_geom::Vec3::zeros(),
+            radius: 0.0,
+            pending: 0,
+            #[cfg(test)]
+            inject_nan_at: None,
+        }
+    }
+
+    /// The settings.
+    pub fn config(&self) -> &FieldConfig {
+        &self.config
+    }
+
+    /// Adds a keyframe. The first keyframe added is the fixed gauge (its pose is never changed).
+    /// Fails (and the keyframe is not added) on mismatched sizes, a duplicate id, a non-finite
+    /// pose, or too little valid depth inside the mask.
+    pub fn add_keyframe(&mut self, kf: KeyframeInput) -> Result<(), FieldError> {
+        if self.keyframes.iter().any(|k| k.id == kf.id) {
+            return Err(FieldError::DuplicateKeyframe(kf.id));
+        }
+        let k = init::prepare_keyframe(kf, &self.config)?;
+        self.keyframes.push(k);
+        self.pending += 1;
+        Ok(())
+    }
+
+    /// Number of keyframes held.
+    pub fn num_keyframes(&self) -> usize {
+        self.keyframes.len()
+    }
+
+    /// Keyframes added since the last round.
+    pub fn pending_keyframes(&self) -> usize {
+        self.pending
+    }
+
+    /// Rounds completed (dropped rounds do not count).
+    pub fn rounds(&self) -> usize {
+        self.rounds
+    }
+
+    /// The current splats (object frame).
+    pub fn model(&self) -> &SplatModel {
+        &self.model
+    }
+
+    /// Object centre (object frame, metres) and radius estimated from the keyframes' depth.
+    pub fn bounds(&self) -> (sixdope_geom::Vec3, f64) {
+        (self.centre, self.radius)
+    }
+
+    /// Current `T_cam_obj` of every keyframe (id, pose), in insertion order.
+    pub fn keyframe_poses(&self) -> Vec<(usize, Se3)> {
+        self.keyframes.iter().map(|k| (k.id, k.t_cam_obj)).collect()
+    }
+
+    /// Overrides the pose of keyframe `id` (e.g. after the tracker's pose graph moved it).
+    pub fn set_keyframe_pose(&mut self, id: usize, t_cam_obj: Se3) -> bool {
+        match self.keyframes.iter_mut().find(|k| k.id == id) {
+            Some(k) if t_cam_obj.is_finite() => {
+                k.t_cam_obj = t_cam_obj;
+                true
+            }
+            _ => false,
+        }
+    }
+
+    /// Ids of the keyframes that dynamic selection would train on now.
+    pub fn selected_keyframes(&self) -> Vec<usize> {
+        round::select(self)
+            .into_iter()
+            .map(|i| self.keyframes[i].id)
+            .collect()
+    }
+
+    /// Runs one training round now (synchronous): selection, joint splat + pose optimization with
+    /// density control, then pose refinement of every keyframe against the frozen splats. On NaN
+    /// or divergence the round is dropped: the previous splats and poses are kept and the error
+    /// says why.
+    pub fn run_round(&mut self) -> Result<RoundReport, FieldError> {
+        round::run_round(self)
+    }
+
+    /// Renders the field from `camera` at pose `t_cam_obj` (optionally only `roi`).
+    pub fn render(
+        &self,
+        camera: &PinholeCamera,
+        t_cam_obj: &Se3,
+        roi: Option<Roi>,
+    ) -> Result<RenderOutput, FieldError> {
+        render_model(&self.model, camera, t_cam_obj, roi)
+    }
+
+    /// Depth (metres, 0 where the rendered opacity is below 0.5) rendered at every keyframe's
+    /// full-image viewpoint, with the keyframe's intrinsics, pose `T_cam_obj` and observed RGB:
+    /// input for TSDF fusion of `mesh.ply`.
+    pub fn keyframe_depths(&self) -> Result<Vec<RenderedKeyframe>, FieldError> {
+        let mut out = Vec::with_capacity(self.keyframes.len());
+        for k in &self.keyframes {
+            let r = self.render(&k.camera, &k.t_cam_obj, None)?;
+            out.push(RenderedKeyframe {
+                id: k.id,
+                camera: k.camera,
+                t_cam_obj: k.t_cam_obj,
+                depth: expected_depth(&r, 0.5),
+                rgb: k.input.rgb.clone(),
+            });
+        }
+        Ok(out)
+    }
+
+    /// The splats in the layout of `sixdope_io::gaussian_ply` (object frame), for
+    /// `OUT/gaussians.ply`.
+    pub fn export_ply(&self) -> sixdope_io::gaussian_ply::GaussianPlyData {
+        export_ply(&self.model)
+    }
+}
+
+/// A keyframe viewpoint with the field's rendered depth, for mesh fusion.
+#[derive(Debug, Clone)]
+pub struct RenderedKeyframe {
+    /// Keyframe id.
+    pub id: usize,
+    /// Full-image intrinsics.
+    pub camera: PinholeCamera,
+    /// Pose `T_cam_obj`.
+    pub t_cam_obj: Se3,
+    /// Rendered expected depth, metres (0 = no surface).
+    pub depth: Image<f32>,
+    /// The keyframe's observed colour (for vertex colours).
+    pub rgb: Image<[u8; 3]>,
+}
+
+/// Renders `model` (object frame) from `camera` at `t_cam_obj`.
+pub fn render_model(
+    model: &SplatModel,
+    camera: &PinholeCamera,
+    t_cam_obj: &Se3,
+    roi: Option<Roi>,
+) -> Result<RenderOutput, FieldError> {
+    let mut cam = RenderCamera::new(*camera, *t_cam_obj)?;
+    if let Some(r) = roi {
+        cam = cam.with_roi(r)?;
+    }
+    Ok(CpuBackend.forward(model, &cam)?.output)
+}
+
+/// Expected depth `depth / alpha` (metres) where `alpha >= min_alpha`, else 0.
+pub fn expected_depth(r: &RenderOutput, min_alpha: f64) -> Image<f32> {
+    let (w, h) = r.alpha.size();
+    Image::from_fn(w, h, |x, y| {
+        let a = r.alpha[(x, y)];
+        if a >= min_alpha {
+            (r.depth[(x, y)] / a) as f32
+        } else {
+            0.0
+        }
+    })
+}
+
+/// Splats as `sixdope_io::gaussian_ply` data (same parametrisation: logits, log-scales, SH DC,
+/// quaternions `(w, x, y, z)`; normals are the surfel normals).
+pub fn export_ply(model: &SplatModel) -> sixdope_io::gaussian_ply::GaussianPlyData {
+    let f3 = |v: &[f64; 3]| [v[0] as f32, v[1] as f32, v[2] as f32];
+    sixdope_io::gaussian_ply::GaussianPlyData {
+        positions: model.means.iter().map(f3).collect(),
+        normals: (0..model.len())
+            .map(|i| {
+                let n = model.normal(i);
+                [n.x as f32, n.y as f32, n.z as f32]
+            })
+            .collect(),
+        f_dc: model.f_dc.iter().map(f3).collect(),
+        opacity: model.opacity_logits.iter().map(|&o| o as f32).collect(),
+        scales: model
+            .log_scales
+            .iter()
+            .map(|s| [s[0] as f32, s[1] as f32])
+            .collect(),
+        rotations: model
+            .quats
+            .iter()
+            .map(|q| [q[0] as f32, q[1] as f32, q[2] as f32, q[3] as f32])
+            .collect(),
+    }
+}

@@ -1,0 +1,459 @@
+//! One training round of the object field: selection, joint splat + keyframe-pose optimization
+//! with MAD outlier rejection and density control, then pose refinement of every keyframe against
+//! the frozen splats. Everything runs on copies and is committed only when the round succeeds.
+
+use std::time::Instant;
+
+use rand::SeedableRng;
+use rand::seq::SliceRandom;
+use sixdope_geom::{Se3, Vec3};
+use sixdope_splat::density::{self, DensifyParams, GradStats};
+use sixdope_splat::{Adam, AdamConfig, Backend, CpuBackend, RenderCamera, SplatAdam, SplatModel};
+
+use super::init::{apply_delta, centre_radius, grow};
+use super::loss::{LossParts, LossWeights, view_loss};
+use super::selection::{icosahedron_anchors, mad_threshold, select_keyframes, view_direction};
+use super::{FieldError, Keyframe, ObjectField, RoundReport};
+
+/// Poses start moving after this fraction of the joint iterations (the splats settle first).
+const POSE_WARMUP: f64 = 0.1;
+/// A round whose late loss exceeds this multiple of its early loss has diverged.
+const DIVERGENCE_FACTOR: f64 = 3.0;
+
+/// Indices (into the field's keyframes) of the views to train on: dynamic selection (always with
+/// the fixed keyframe 0) or all of them.
+pub(crate) fn select(field: &ObjectField) -> Vec<usize> {
+    let n = field.keyframes.len();
+    if !field.config.keyframe_selection || n == 0 {
+        return (0..n).collect();
+    }
+    let centre = if field.radius > 0.0 {
+        field.centre
+    } else {
+        // Before the first round: the centroid of the first keyframe's masked depth.
+        let c = super::init::keyframe_cloud(&field.keyframes[0], &field.config);
+        c.centroid().unwrap_or_else(Vec3::zeros)
+    };
+    let views: Vec<(Option<Vec3>, usize)> = field
+        .keyframes
+        .iter()
+        .map(|k| (view_direction(&k.t_cam_obj, &centre), k.mask_area))
+        .collect();
+    let mut sel = select_keyframes(&views, &icosahedron_anchors(field.config.anchor_level));
+    if !sel.contains(&0) {
+        sel.insert(0, 0);
+    }
+    sel
+}
+
+/// Per-keyframe pose state: a twist `delta = [rho; phi]` about the object centre, expressed in
+/// the camera frame (`T = S exp(delta) S^-1 T0`, `S` the translation to the centre's camera
+/// coordinates `p = T0 c`), so that translation and rotation of the object decouple; Adam on
+/// each part with its own learning rate.
+struct PoseState {
+    delta: [f64; 6],
+    pivot: Vec3,
+    adam_t: Adam,
+    adam_r: Adam,
+}
+
+impl PoseState {
+    fn new(t0: &Se3, centre: &Vec3) -> Self {
+        Self {
+            delta: [0.0; 6],
+            pivot: t0.transform_point(centre),
+            adam_t: Adam::new(3, AdamConfig::default()),
+            adam_r: Adam::new(3, AdamConfig::default()),
+        }
+    }
+
+    /// The pose for the current delta.
+    fn pose(&self, t0: &Se3) -> Se3 {
+        let s = Se3::from_translation(self.pivot);
+        s * apply_delta(&(s.inverse() * *t0), &self.delta)
+    }
+
+    /// One step from `g`, the gradient for the left camera twist (`xi_L = Ad_S delta`, so
+    /// `g_rho = g_rho_L` and `g_phi = g_phi_L - p x g_rho_L`).
+    fn step(&mut self, g: &sixdope_geom::Vec6, lr_t: f64, lr_r: f64) -> Result<(), FieldError> {
+        let gr_l = Vec3::new(g[0], g[1], g[2]);
+        let gphi = Vec3::new(g[3], g[4], g[5]) - self.pivot.cross(&gr_l);
+        let (gt, gr) = ([gr_l.x, gr_l.y, gr_l.z], [gphi.x, gphi.y, gphi.z]);
+        let (t, r) = self.delta.split_at_mut(3);
+        self.adam_t.step(t, &gt, lr_t)?;
+        self.adam_r.step(r, &gr, lr_r)?;
+        Ok(())
+    }
+}
+
+fn camera_for(k: &Keyframe, pose: &Se3) -> Result<RenderCamera, FieldError> {
+    Ok(RenderCamera::new(k.camera, *pose)?.with_roi(k.roi)?)
+}
+
+/// A forward render with its loss and per-pixel gradients, ready for the backward pass.
+struct Evaluated {
+    parts: LossParts,
+    cam: RenderCamera,
+    rendered: sixdope_splat::Rendered<sixdope_splat::CpuSaved>,
+    og: Option<sixdope_splat::OutputGrads>,
+}
+
+impl Evaluated {
+    fn backward(&self, model: &SplatModel) -> Result<sixdope_splat::Gradients, FieldError> {
+        let og = self
+            .og
+            .as_ref()
+            .ok_or_else(|| FieldError::Diverged("no output gradients".into()))?;
+        Ok(CpuBackend.backward(model, &self.cam, &self.rendered, og)?)
+    }
+}
+
+/// Renders keyframe `k` at `pose` and computes its loss (and its per-pixel gradients).
+fn evaluate(
+    model: &SplatModel,
+    k: &Keyframe,
+    pose: &Se3,
+    wts: &LossWeights,
+    with_grad: bool,
+) -> Result<Evaluated, FieldError> {
+    let cam = camera_for(k, pose)?;
+    let rendered = CpuBackend.forward(model, &cam)?;
+    let (parts, og) = view_loss(&rendered.output, &k.target, wts, with_grad);
+    if !parts.total.is_finite() {
+        return Err(FieldError::Diverged(format!(
+            "non-finite loss on keyframe {}",
+            k.id
+        )));
+    }
+    Ok(Evaluated {
+        parts,
+        cam,
+        rendered,
+        og,
+    })
+}
+
+fn diverged(e: sixdope_splat::SplatError) -> FieldError {
+    FieldError::Diverged(e.to_string())
+}
+
+/// The round itself (see [`ObjectField::run_round`]).
+pub(crate) fn run_round(field: &mut ObjectField) -> Result<RoundReport, FieldError> {
+    let start = Instant::now();
+    let cfg = field.config.clone();
+    let n_kf = field.keyframes.len();
+    if n_kf == 0 {
+        return Err(FieldError::NotReady("no keyframes".into()));
+    }
+    let selected = select(field);
+    let mut report = RoundReport {
+        round: field.rounds + 1,
+        selected: selected.iter().map(|&i| field.keyframes[i].id).collect(),
+        ..Default::default()
+    };
+
+    // Splats: start from the current field and add the surface of the new keyframes.
+    let mut model = field.model.clone();
+    let new_from = n_kf - field.pending.min(n_kf);
+    let grow_from: Vec<usize> = if model.is_empty() {
+        vec![0]
+    } else {
+        (new_from..n_kf).collect()
+    };
+    let added = grow(&model, &field.keyframes, &grow_from, &cfg);
+    model.extend(&added);
+    if model.is_empty() {
+        return Err(FieldError::NotReady(
+            "no splats could be initialised from the keyframes' depth".into(),
+        ));
+    }
+    density::cap_count(&mut model, cfg.max_splats);
+    let (centre, radius) =
+        centre_radius(&model.means).ok_or_else(|| FieldError::NotReady("no splats".into()))?;
+    let max_scale = cfg.max_scale_fraction * radius;
+    density::cap_scales(&mut model, max_scale)?;
+
+    let orig: Vec<Se3> = field.keyframes.iter().map(|k| k.t_cam_obj).collect();
+    let mut base = orig.clone();
+
+    // Register the selected views the model has not seen yet, nearest first, each against the
+    // splats so far (pose only, on the pixels the model covers), then grow the model from it.
+    let first = field.model.is_empty();
+    let mut known: Vec<usize> = if first {
+        vec![0]
+    } else {
+        selected.iter().copied().filter(|&i| i < new_from).collect()
+    };
+    let mut todo: Vec<usize> = selected
+        .iter()
+        .copied()
+        .filter(|i| !known.contains(i))
+        .collect();
+    let dir = |i: usize| view_direction(&orig[i], &centre).unwrap_or_else(Vec3::z);
+    let reg_wts = LossWeights {
+        mask: 0.0,
+        distortion: 0.0,
+        covered_only: true,
+        ..cfg.loss
+    };
+    while !todo.is_empty() {
+        let (j, _) = todo
+            .iter()
+            .enumerate()
+            .map(|(j, &i)| {
+                let best = known
+                    .iter()
+                    .map(|&k| dir(k).dot(&dir(i)))
+                    .fold(f64::NEG_INFINITY, f64::max);
+                (j, best)
+            })
+            .fold((0, f64::NEG_INFINITY), |a, b| if b.1 > a.1 { b } else { a });
+        let v = todo.remove(j);
+        if v != 0 && cfg.register_iterations > 0 {
+            let (p, _) = refine_pose(
+                &model,
+                &field.keyframes[v],
+                &base[v],
+                &reg_wts,
+                &centre,
+                cfg.register_iterations,
+                cfg.pose_lr_translation,
+                cfg.pose_lr_rotation,
+            )?;
+            base[v] = p;
+        }
+        if first {
+            let mut tmp = field.keyframes[v].clone();
+            tmp.t_cam_obj = base[v];
+            let add = grow(&model, std::slice::from_ref(&tmp), &[0], &cfg);
+            model.extend(&add);
+        }
+        known.push(v);
+    }
+    density::cap_count(&mut model, cfg.max_splats);
+    let (centre, radius) =
+        centre_radius(&model.means).ok_or_else(|| FieldError::NotReady("no splats".into()))?;
+    let max_scale = cfg.max_scale_fraction * radius;
+    density::cap_scales(&mut model, max_scale)?;
+    let mut poses: Vec<PoseState> = (0..n_kf)
+        .map(|i| PoseState::new(&base[i], &centre))
+        .collect();
+    let mut adam = SplatAdam::new(model.len(), cfg.lr, AdamConfig::default());
+    let mut stats = GradStats::new(model.len());
+    let mut losses = vec![f64::NAN; n_kf];
+    let mut last_flagged = vec![false; n_kf];
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(cfg.seed ^ field.rounds as u64);
+    let mut order: Vec<usize> = Vec::new();
+    let iters = cfg.iterations;
+    let (mut early, mut n_early, mut late, mut n_late) = (0.0, 0usize, 0.0, 0usize);
+    let tenth = (iters / 10).max(1);
+
+    for it in 0..iters {
+        if order.is_empty() {
+            order = selected.clone();
+            order.shuffle(&mut rng);
+        }
+        let v = order.pop().unwrap_or(0);
+        let k = &field.keyframes[v];
+        let pose = poses[v].pose(&base[v]);
+        #[cfg(test)]
+        if field.inject_nan_at == Some(it) {
+            model.f_dc[0][0] = f64::NAN;
+        }
+        model.validate().map_err(diverged)?;
+        let ev = evaluate(&model, k, &pose, &cfg.loss, true)?;
+        let parts = ev.parts;
+        losses[v] = parts.total;
+        if it < tenth {
+            early += parts.total;
+            n_early += 1;
+        }
+        if it + tenth >= iters {
+            late += parts.total;
+            n_late += 1;
+        }
+        let sel_losses: Vec<f64> = selected.iter().map(|&i| losses[i]).collect();
+        if let Some(t) = mad_threshold(&sel_losses, cfg.mad_k, cfg.mad_floor)
+            && parts.total > t
+        {
+            last_flagged[v] = true;
+            continue;
+        }
+        last_flagged[v] = false;
+        let grads = ev.backward(&model)?;
+        let frac = it as f64 / iters.max(1) as f64;
+        let decay = 0.1f64.powf(frac);
+        adam.lr.means = cfg.lr.means * decay;
+        stats.add(&grads.splats).map_err(diverged)?;
+        adam.step(&mut model, &grads.splats).map_err(diverged)?;
+        if v != 0 && frac >= POSE_WARMUP {
+            poses[v].step(
+                &grads.camera,
+                cfg.pose_lr_translation * decay,
+                cfg.pose_lr_rotation * decay,
+            )?;
+        }
+        density::cap_scales(&mut model, max_scale)?;
+        if cfg.density_every > 0 && (it + 1) % cfg.density_every == 0 && it + 1 < iters {
+            if frac < cfg.densify_until {
+                let o = density::densify(
+                    &mut model,
+                    &stats,
+                    DensifyParams {
+                        grad_threshold: cfg.densify_grad,
+                        split_scale: 0.5 * max_scale,
+                    },
+                )?;
+                adam.remap(&o);
+            }
+            let o = prune(&mut model, &cfg)?;
+            adam.remap(&o);
+            let o = density::cap_count(&mut model, cfg.max_splats);
+            adam.remap(&o);
+            stats = GradStats::new(model.len());
+            if model.is_empty() {
+                return Err(FieldError::Diverged("pruning removed every splat".into()));
+            }
+        }
+    }
+    model.validate().map_err(diverged)?;
+    report.loss_start = early / n_early.max(1) as f64;
+    report.loss_end = late / n_late.max(1) as f64;
+    if !(report.loss_end.is_finite() && report.loss_start.is_finite())
+        || (n_early > 0 && report.loss_end > DIVERGENCE_FACTOR * report.loss_start)
+    {
+        return Err(FieldError::Diverged(format!(
+            "loss went from {:.4} to {:.4}",
+            report.loss_start, report.loss_end
+        )));
+    }
+
+    // Pose refinement of every keyframe against the frozen splats (RGB, depth, normals, mask).
+    let refine_wts = LossWeights {
+        distortion: 0.0,
+        ..cfg.loss
+    };
+    let mut refined: Vec<Se3> = Vec::with_capacity(n_kf);
+    let mut final_loss = vec![0.0; n_kf];
+    for (i, k) in field.keyframes.iter().enumerate() {
+        let start_pose = poses[i].pose(&base[i]);
+        if i == 0
+            || cfg.refine_iterations == 0
+            || cfg.pose_lr_translation + cfg.pose_lr_rotation <= 0.0
+        {
+            final_loss[i] = evaluate(&model, k, &start_pose, &refine_wts, false)?
+                .parts
+                .total;
+            refined.push(if i == 0 { base[0] } else { start_pose });
+            continue;
+        }
+        let (best, best_loss) = refine_pose(
+            &model,
+            k,
+            &start_pose,
+            &refine_wts,
+            &centre,
+            cfg.refine_iterations,
+            cfg.pose_lr_translation,
+            cfg.pose_lr_rotation,
+        )?;
+        final_loss[i] = best_loss;
+        refined.push(best);
+    }
+
+    // Outliers after refinement and implausible jumps keep their old pose.
+    let thr = mad_threshold(&final_loss, cfg.mad_k, cfg.mad_floor);
+    let mut flagged: Vec<usize> = Vec::new();
+    for i in 0..n_kf {
+        let id = field.keyframes[i].id;
+        let outlier = thr.is_some_and(|t| final_loss[i] > t);
+        if outlier || (selected.contains(&i) && last_flagged[i]) {
+            flagged.push(id);
+        }
+        let rel = refined[i] * orig[i].inverse();
+        let jump = rel.translation.norm() > cfg.max_pose_change_translation
+            || rel.angle() > cfg.max_pose_change_rotation;
+        if jump {
+            report.warnings.push(format!(
+                "keyframe {id}: refined pose moved {:.1} mm / {:.1} deg, kept the old one",
+                rel.translation.norm() * 1e3,
+                rel.angle().to_degrees()
+            ));
+        }
+        if outlier || jump || !refined[i].is_finite() {
+            refined[i] = orig[i];
+        }
+    }
+    flagged.sort_unstable();
+    flagged.dedup();
+
+    // Commit.
+    for (k, p) in field.keyframes.iter_mut().zip(&refined) {
+        k.t_cam_obj = *p;
+    }
+    report.poses = field
+        .keyframes
+        .iter()
+        .map(|k| (k.id, k.t_cam_obj))
+        .collect();
+    report.flagged = flagged;
+    report.splats = model.len();
+    field.model = model;
+    field.centre = centre;
+    field.radius = radius;
+    field.rounds += 1;
+    field.pending = 0;
+    report.duration = start.elapsed();
+    Ok(report)
+}
+
+/// Pose-only Adam on keyframe `k` against frozen splats from `start` for `iters` steps
+/// (learning rates decaying tenfold); returns the pose of lowest loss and that loss.
+fn refine_pose(
+    model: &SplatModel,
+    k: &Keyframe,
+    start: &Se3,
+    wts: &LossWeights,
+    centre: &Vec3,
+    iters: usize,
+    lr_t: f64,
+    lr_r: f64,
+) -> Result<(Se3, f64), FieldError> {
+    let mut st = PoseState::new(start, centre);
+    let (mut best, mut best_loss) = (*start, f64::INFINITY);
+    for r in 0..iters {
+        let pose = st.pose(start);
+        let ev = evaluate(model, k, &pose, wts, true)?;
+        if ev.parts.total < best_loss {
+            best_loss = ev.parts.total;
+            best = pose;
+        }
+        let g = ev.backward(model)?;
+        let decay = 0.1f64.powf(r as f64 / iters as f64);
+        st.step(&g.camera, lr_t * decay, lr_r * decay)?;
+    }
+    let last = st.pose(start);
+    let l = evaluate(model, k, &last, wts, false)?.parts.total;
+    if l < best_loss {
+        best_loss = l;
+        best = last;
+    }
+    Ok((best, best_loss))
+}
+
+/// One pruning step: opacity-percentile (6DOPE-GS) or, for the ablation, an absolute threshold.
+pub(crate) fn prune(
+    model: &mut SplatModel,
+    cfg: &super::FieldConfig,
+) -> Result<Vec<density::Origin>, FieldError> {
+    if cfg.vanilla_pruning {
+        Ok(density::prune_transparent(model, cfg.vanilla_threshold))
+    } else {
+        Ok(density::prune_opacity_percentile(
+            model,
+            cfg.prune_tau,
+            cfg.prune_fraction,
+            1,
+        )?)
+    }
+}

@@ -1,0 +1,252 @@
+//! The object field in its own thread: the tracker sends keyframes over a channel and polls the
+//! refined keyframe poses without ever blocking; rounds start every N new keyframes or T seconds.
+//! [`FieldWorker::run_round_now`] gives the paper's synchronous mode (`--sync`).
+
+use std::sync::mpsc::{self, Receiver, RecvTimeoutError, Sender};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use sixdope_geom::{PinholeCamera, Se3};
+use sixdope_splat::{RenderOutput, Roi, SplatModel};
+
+use super::{FieldConfig, FieldError, KeyframeInput, ObjectField, RoundReport, render_model};
+
+/// When the worker starts a round.
+#[derive(Debug, Clone, PartialEq)]
+pub struct WorkerConfig {
+    /// A round starts once this many keyframes arrived since the last one (N).
+    pub round_every_keyframes: usize,
+    /// ... or when this much time passed since the last round and a keyframe is pending (T).
+    pub round_every: Duration,
+    /// No round before the field holds this many keyframes.
+    pub min_keyframes: usize,
+    /// Rounds start only on [`FieldWorker::run_round_now`] (synchronous mode).
+    pub manual: bool,
+}
+
+impl Default for WorkerConfig {
+    fn default() -> Self {
+        Self {
+            round_every_keyframes: 5,
+            round_every: Duration::from_secs(8),
+            min_keyframes: 3,
+            manual: false,
+        }
+    }
+}
+
+/// What the worker reports back.
+#[derive(Debug, Clone)]
+pub enum FieldEvent {
+    /// A round finished: its report (with the refined `T_cam_obj` of every keyframe) and a
+    /// snapshot of the splats (e.g. for `--save-every-round`).
+    Round {
+        /// The report.
+        report: RoundReport,
+        /// The splats after the round (object frame).
+        model: Arc<SplatModel>,
+    },
+    /// A round was dropped (NaN / divergence / bad input): nothing changed.
+    RoundDropped {
+        /// Why.
+        reason: String,
+    },
+    /// A keyframe was not accepted (e.g. no valid depth in its mask).
+    KeyframeSkipped {
+        /// Keyframe id.
+        id: usize,
+        /// Why.
+        reason: String,
+    },
+}
+
+enum Cmd {
+    Keyframe(Box<KeyframeInput>),
+    SetPose(usize, Se3),
+    RunNow(Sender<Result<RoundReport, String>>),
+    Finish { final_round: bool },
+}
+
+/// Handle of the field thread. Dropping it stops the thread after its current round.
+pub struct FieldWorker {
+    tx: Sender<Cmd>,
+    events: Receiver<FieldEvent>,
+    latest: Arc<Mutex<Arc<SplatModel>>>,
+    handle: Option<JoinHandle<ObjectField>>,
+}
+
+impl FieldWorker {
+    /// Starts the thread with an empty field.
+    pub fn spawn(config: FieldConfig, worker: WorkerConfig) -> Self {
+        let (tx, rx) = mpsc::channel();
+        let (etx, events) = mpsc::channel();
+        let latest = Arc::new(Mutex::new(Arc::new(SplatModel::new())));
+        let shared = Arc::clone(&latest);
+        let handle = std::thread::Builder::new()
+            .name("sixdope-field".into())
+            .spawn(move || worker_loop(ObjectField::new(config), worker, rx, etx, shared))
+            .ok();
+        Self {
+            tx,
+            events,
+            latest,
+            handle,
+        }
+    }
+
+    /// Hands a keyframe to the field (never blocks). `t_cam_obj` is the tracker's current pose.
+    pub fn add_keyframe(&self, kf: KeyframeInput) -> Result<(), FieldError> {
+        self.tx
+            .send(Cmd::Keyframe(Box::new(kf)))
+            .map_err(|_| FieldError::WorkerGone)
+    }
+
+    /// Tells the field that the tracker moved keyframe `id` (never blocks).
+    pub fn set_keyframe_pose(&self, id: usize, t_cam_obj: Se3) -> Result<(), FieldError> {
+        self.tx
+            .send(Cmd::SetPose(id, t_cam_obj))
+            .map_err(|_| FieldError::WorkerGone)
+    }
+
+    /// Every event since the last call (never blocks).
+    pub fn poll(&self) -> Vec<FieldEvent> {
+        self.events.try_iter().collect()
+    }
+
+    /// The refined keyframe poses `(id, T_cam_obj)` of the rounds finished since the last poll
+    /// (later rounds override earlier ones); other events are dropped. Never blocks.
+    pub fn poll_poses(&self) -> Vec<(usize, Se3)> {
+        let mut out: Vec<(usize, Se3)> = Vec::new();
+        for e in self.poll() {
+            if let FieldEvent::Round { report, .. } = e {
+                for (id, p) in report.poses {
+                    match out.iter_mut().find(|(i, _)| *i == id) {
+                        Some(slot) => slot.1 = p,
+                        None => out.push((id, p)),
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    /// Synchronous mode: runs a round on every keyframe sent so far and waits for it. The
+    /// report is also sent as an event.
+    pub fn run_round_now(&self) -> Result<RoundReport, FieldError> {
+        let (rtx, rrx) = mpsc::channel();
+        self.tx
+            .send(Cmd::RunNow(rtx))
+            .map_err(|_| FieldError::WorkerGone)?;
+        rrx.recv()
+            .map_err(|_| FieldError::WorkerGone)?
+            .map_err(FieldError::Diverged)
+    }
+
+    /// The splats of the last finished round.
+    pub fn snapshot(&self) -> Arc<SplatModel> {
+        match self.latest.lock() {
+            Ok(g) => Arc::clone(&g),
+            Err(p) => Arc::clone(&p.into_inner()),
+        }
+    }
+
+    /// Renders the last finished round's splats from `camera` at `t_cam_obj` (in the caller's
+    /// thread; never waits for a running round).
+    pub fn render(
+        &self,
+        camera: &PinholeCamera,
+        t_cam_obj: &Se3,
+        roi: Option<Roi>,
+    ) -> Result<RenderOutput, FieldError> {
+        render_model(&self.snapshot(), camera, t_cam_obj, roi)
+    }
+
+    /// Stops the thread (after a final round on pending keyframes when `final_round`) and returns
+    /// the field, e.g. to export `gaussians.ply` and the keyframe depths for `mesh.ply`.
+    pub fn finish(mut self, final_round: bool) -> Result<ObjectField, FieldError> {
+        let _ = self.tx.send(Cmd::Finish { final_round });
+        let h = self.handle.take().ok_or(FieldError::WorkerGone)?;
+        h.join().map_err(|_| FieldError::WorkerGone)
+    }
+}
+
+fn worker_loop(
+    mut field: ObjectField,
+    wc: WorkerConfig,
+    rx: Receiver<Cmd>,
+    events: Sender<FieldEvent>,
+    latest: Arc<Mutex<Arc<SplatModel>>>,
+) -> ObjectField {
+    let mut last_round = Instant::now();
+    // After a dropped round, wait for N more keyframes (or T) before trying again.
+    let mut threshold = wc.round_every_keyframes;
+    let run = |field: &mut ObjectField, events: &Sender<FieldEvent>| {
+        let r = field.run_round();
+        match &r {
+            Ok(report) => {
+                let model = Arc::new(field.model().clone());
+                if let Ok(mut g) = latest.lock() {
+                    *g = Arc::clone(&model);
+                }
+                let _ = events.send(FieldEvent::Round {
+                    report: report.clone(),
+                    model,
+                });
+            }
+            Err(e) => {
+                eprintln!("warning: object field round dropped: {e}");
+                let _ = events.send(FieldEvent::RoundDropped {
+                    reason: e.to_string(),
+                });
+            }
+        }
+        r
+    };
+    loop {
+        let wait = wc
+            .round_every
+            .checked_sub(last_round.elapsed())
+            .unwrap_or(Duration::ZERO)
+            .max(Duration::from_millis(5));
+        match rx.recv_timeout(wait) {
+            Ok(Cmd::Keyframe(kf)) => {
+                let id = kf.id;
+                if let Err(e) = field.add_keyframe(*kf) {
+                    eprintln!("warning: object field skipped keyframe {id}: {e}");
+                    let _ = events.send(FieldEvent::KeyframeSkipped {
+                        id,
+                        reason: e.to_string(),
+                    });
+                }
+            }
+            Ok(Cmd::SetPose(id, p)) => {
+                field.set_keyframe_pose(id, p);
+            }
+            Ok(Cmd::RunNow(reply)) => {
+                let r = run(&mut field, &events);
+                last_round = Instant::now();
+                let _ = reply.send(r.map_err(|e| e.to_string()));
+            }
+            Ok(Cmd::Finish { final_round }) => {
+                if final_round && field.pending_keyframes() > 0 {
+                    let _ = run(&mut field, &events);
+                }
+                return field;
+            }
+            Err(RecvTimeoutError::Timeout) => {}
+            Err(RecvTimeoutError::Disconnected) => return field,
+        }
+        if wc.manual || field.num_keyframes() < wc.min_keyframes || field.pending_keyframes() == 0 {
+            continue;
+        }
+        let due = field.pending_keyframes() >= threshold || last_round.elapsed() >= wc.round_every;
+        if due {
+            threshold = match run(&mut field, &events) {
+                Ok(_) => wc.round_every_keyframes,
+                Err(_) => field.pending_keyframes() + wc.round_every_keyframes,
+            };
+            last_round = Instant::now();
+        }
+    }
+}
