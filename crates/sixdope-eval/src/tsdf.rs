@@ -30,6 +30,26 @@ use crate::EvalError;
 use crate::marching_cubes::{ScalarGrid, marching_cubes};
 
 /// A TSDF voxel volume with optional colour, in the object frame (metres).
+///
+/// Typical object settings: the object's bounding box grown by 1-2 cm, 2 mm voxels, a truncation
+/// of 3-4 voxels (more for noisy sensor depth). Memory: 8 bytes per sample, 24 once colour is
+/// fused.
+///
+/// ```
+/// use sixdope_eval::TsdfVolume;
+/// use sixdope_geom::{Image, ObjectInCamera, PinholeCamera, Vec3};
+///
+/// // A wall 0.5 m in front of the camera, object frame = camera frame.
+/// let cam = PinholeCamera::new(300.0, 300.0, 79.5, 59.5, 160, 120)?;
+/// let mut vol = TsdfVolume::new(Vec3::new(-0.05, -0.05, 0.4), Vec3::new(0.05, 0.05, 0.6), 0.005, 0.02)?;
+/// let depth = Image::filled(160, 120, 0.5f32);
+/// let rgb = Image::filled(160, 120, [200u8, 100, 50]);
+/// vol.integrate(&depth, Some(&rgb), None, &cam, &ObjectInCamera::identity())?;
+/// let mesh = vol.extract_mesh();
+/// assert!(mesh.vertices.iter().all(|p| (p.z - 0.5).abs() < 1e-4));
+/// assert!(mesh.vertex_colors.iter().all(|c| *c == [200, 100, 50]));
+/// # Ok::<(), Box<dyn std::error::Error>>(())
+/// ```
 #[derive(Debug, Clone)]
 pub struct TsdfVolume {
     origin: Vec3,
@@ -216,6 +236,7 @@ impl TsdfVolume {
             mask,
             camera,
             incidence: incidence_weights(depth, mask, camera, self.truncation_m),
+            surface: surface_depth(depth, mask),
             rot: m.fixed_view::<3, 3>(0, 0).into_owned(),
             trans: m.fixed_view::<3, 1>(0, 3).into_owned(),
             trunc: self.truncation_m,
@@ -249,7 +270,8 @@ impl TsdfVolume {
     }
 
     /// The zero level set as an indexed, outward-oriented mesh in the object frame (metres), with
-    /// vertex colours when colour was fused; empty when nothing was observed.
+    /// vertex colours when colour was fused (black where neither sample of a vertex's grid edge
+    /// got colour); empty when nothing was observed. Write it with `sixdope_io::mesh::write_ply`.
     pub fn extract_mesh(&self) -> TriMesh {
         let grid = ScalarGrid {
             dims: self.dims,
@@ -262,6 +284,24 @@ impl TsdfVolume {
         // The buffers match the dims by construction, so this cannot fail.
         marching_cubes(&grid).unwrap_or_default()
     }
+}
+
+/// The depth map with `NaN` wherever a pixel does not measure the surface (no valid depth, or
+/// outside the mask).
+fn surface_depth(depth: &Image<f32>, mask: Option<&Image<bool>>) -> Vec<f32> {
+    let d = depth.as_slice();
+    (0..d.len())
+        .into_par_iter()
+        .map(|i| {
+            let v = d[i];
+            let inside = mask.is_none_or(|m| m.as_slice()[i]);
+            if v.is_finite() && v > 0.0 && inside {
+                v
+            } else {
+                f32::NAN
+            }
+        })
+        .collect()
 }
 
 /// The smallest per-pixel weight: pixels seen edge-on, or without neighbours to tell.
@@ -332,6 +372,8 @@ struct FrameView<'a> {
     camera: &'a PinholeCamera,
     /// Per-pixel observation weight from the viewing angle (see [`incidence_weights`]).
     incidence: Vec<f32>,
+    /// Depth where it measures the object surface (valid, inside the mask), else `NaN`.
+    surface: Vec<f32>,
     rot: sixdope_geom::Mat3,
     trans: Vec3,
     trunc: f64,
@@ -340,17 +382,8 @@ struct FrameView<'a> {
 
 impl FrameView<'_> {
     fn usable(&self, x: usize, y: usize) -> Option<f64> {
-        let w = self.camera.width;
-        let d = self.depth.as_slice()[x + w * y];
-        if !(d.is_finite() && d > 0.0) {
-            return None;
-        }
-        if let Some(m) = self.mask
-            && !m.as_slice()[x + w * y]
-        {
-            return None;
-        }
-        Some(d as f64)
+        let d = self.surface[x + self.camera.width * y];
+        (!d.is_nan()).then_some(d as f64)
     }
 
     /// The pixel nearest to continuous coordinates `(u, v)`, when inside the image.
@@ -360,12 +393,10 @@ impl FrameView<'_> {
         (xr >= 0.0 && yr >= 0.0 && xr < w && yr < h).then_some((xr as usize, yr as usize))
     }
 
-    /// Depth at continuous pixel `(u, v)` (nearest pixel `(xn, yn)`): bilinear over the four
-    /// neighbours when they are all usable and within a quarter truncation of each other, else
-    /// the nearest pixel's.
-    fn depth_at(&self, u: f64, v: f64, xn: usize, yn: usize) -> Option<f64> {
+    /// Depth at continuous pixel `(u, v)`: bilinear over the four neighbours when they are all
+    /// usable and within a quarter truncation of each other, else `dn`, the nearest pixel's.
+    fn depth_at(&self, u: f64, v: f64, dn: f64) -> f64 {
         let (w, h) = (self.camera.width as f64, self.camera.height as f64);
-        let dn = self.usable(xn, yn)?;
         let (x0, y0) = (u.floor(), v.floor());
         if x0 >= 0.0 && y0 >= 0.0 && x0 + 1.0 < w && y0 + 1.0 < h {
             let (xi, yi) = (x0 as usize, y0 as usize);
@@ -381,11 +412,11 @@ impl FrameView<'_> {
                     let (fx, fy) = (u - x0, v - y0);
                     let top = d00 + (d10 - d00) * fx;
                     let bot = d01 + (d11 - d01) * fx;
-                    return Some(top + (bot - top) * fy);
+                    return top + (bot - top) * fy;
                 }
             }
         }
-        Some(dn)
+        dn
     }
 
     fn integrate_slab(
@@ -443,10 +474,19 @@ impl FrameView<'_> {
                     updated += 1;
                     continue;
                 }
-                let Some(d) = self.depth_at(u, v, xn, yn) else {
+                let Some(dn) = self.usable(xn, yn) else {
                     continue;
                 };
-                let sdf = (d - p.z) * ray_len;
+                // Far from the surface the nearest pixel decides (bilinear differs from it by
+                // less than a quarter truncation); near it, interpolate.
+                let sdf_near = (dn - p.z) * ray_len;
+                let sdf = if sdf_near > 1.5 * self.trunc {
+                    sdf_near
+                } else if sdf_near < -1.5 * self.trunc {
+                    continue;
+                } else {
+                    (self.depth_at(u, v, dn) - p.z) * ray_len
+                };
                 if sdf < -self.trunc {
                     continue;
                 }
@@ -663,6 +703,20 @@ mod tests {
         }
         eprintln!("hemisphere colours right on {right} of {total} vertices");
         assert!(right as f64 > 0.99 * total as f64, "{right}/{total}");
+        // What `OUT/mesh.ply` gets: a binary PLY with the colours, read back the same.
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("mesh.ply");
+        sixdope_io::mesh::write_ply(&path, &m).unwrap();
+        let back = sixdope_io::mesh::read_mesh(&path).unwrap();
+        assert_eq!(back.faces, m.faces);
+        assert_eq!(back.vertex_colors, m.vertex_colors);
+        let moved = back
+            .vertices
+            .iter()
+            .zip(&m.vertices)
+            .map(|(a, b)| (a - b).norm())
+            .fold(0.0, f64::max);
+        assert!(moved < 1e-7, "{moved}");
     }
 
     #[test]
