@@ -167,9 +167,10 @@ fn row_span(s: &Projected, y: usize, xa: usize, xb: usize) -> Option<(usize, usi
     if !nonempty {
         return None;
     }
-    // Column x is sampled at x + 0.5.
-    let l = ((lo - 0.5).floor() - 1.0).max(xa as f64);
-    let h = ((hi - 0.5).ceil() + 1.0).min(xb as f64);
+    // Column x is sampled at x + 0.5; the chords are exact up to rounding, so a margin of
+    // 1e-3 pixel keeps the span conservative.
+    let l = (lo - 0.5 - 1e-3).ceil().max(xa as f64);
+    let h = (hi - 0.5 + 1e-3).floor().min(xb as f64);
     let nonempty = l <= h;
     if !nonempty {
         return None;
@@ -194,6 +195,29 @@ fn row(s: &Projected, y: usize) -> Row {
     }
 }
 
+/// `exp(x)` for `x` in `[-6, 0]` (the range of the 2DGS kernel above the 1/255 cut-off):
+/// `exp(x / 32)` by its degree-8 Taylor polynomial (error < 1e-12 on `[-0.19, 0]`), squared five
+/// times; relative error below 1e-10. Inlined and branch-free, it is several times cheaper than
+/// the libm call in the per-pixel loop.
+#[inline(always)]
+fn exp_neg(x: f64) -> f64 {
+    let y = x * (1.0 / 32.0);
+    let mut p = 1.0 / 40320.0;
+    p = p * y + 1.0 / 5040.0;
+    p = p * y + 1.0 / 720.0;
+    p = p * y + 1.0 / 120.0;
+    p = p * y + 1.0 / 24.0;
+    p = p * y + 1.0 / 6.0;
+    p = p * y + 0.5;
+    p = p * y + 1.0;
+    p = p * y + 1.0;
+    let p2 = p * p;
+    let p4 = p2 * p2;
+    let p8 = p4 * p4;
+    let p16 = p8 * p8;
+    p16 * p16
+}
+
 /// Evaluates splat `s` at the pixel of column `x` on row `r`; `None` when it does not
 /// contribute (ray parallel to the splat, or alpha below 1/255).
 #[inline(always)]
@@ -214,7 +238,7 @@ fn hit(s: &Projected, r: &Row, x: usize) -> Option<Hit> {
     if mm > s.m_cut {
         return None;
     }
-    let gauss = (-0.5 * mm).exp();
+    let gauss = exp_neg(-0.5 * mm);
     let raw_alpha = s.opacity * gauss;
     let alpha = raw_alpha.min(MAX_ALPHA);
     if alpha < MIN_ALPHA {
@@ -370,6 +394,20 @@ fn forward_tile(
         o.alpha = 1.0 - ps.t;
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn exp_neg_is_accurate_on_the_kernel_range() {
+        let mut worst = 0.0f64;
+        for i in 0..=60_000 {
+            let x = -6.0 * i as f64 / 60_000.0;
+            let e = x.exp();
+            worst = worst.max((super::exp_neg(x) - e).abs() / e);
+        }
+        assert!(worst < 1e-10, "{worst:e}");
+    }
 }
 
 /// Upstream gradient of one pixel.
