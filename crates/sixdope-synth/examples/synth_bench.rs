@@ -36,18 +36,20 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         t.elapsed().as_secs_f64(),
         rayon::current_num_threads()
     );
+    let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
+    println!("load average before: {}", load.trim());
     // Warm up.
     let _ = synth.frame(0);
-    let t = Instant::now();
+    let (t, c) = (Instant::now(), cpu_seconds());
     for i in 0..frames {
         std::hint::black_box(synth.render_clean(i));
     }
-    let render_s = t.elapsed().as_secs_f64();
-    let t = Instant::now();
+    let (render_s, render_cpu) = (t.elapsed().as_secs_f64(), cpu_seconds() - c);
+    let (t, c) = (Instant::now(), cpu_seconds());
     for i in 0..frames {
         std::hint::black_box(synth.frame(i));
     }
-    let full_s = t.elapsed().as_secs_f64();
+    let (full_s, full_cpu) = (t.elapsed().as_secs_f64(), cpu_seconds() - c);
     println!(
         "640x480, {frames} frames: render only {:.1} frames/s ({:.2} ms/frame); render + realsense noise {:.1} frames/s ({:.2} ms/frame)",
         frames as f64 / render_s,
@@ -55,5 +57,29 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         frames as f64 / full_s,
         1e3 * full_s / frames as f64
     );
+    let cpu_ms = 1e3 * full_cpu / frames as f64;
+    println!(
+        "CPU time per frame: render {:.2} ms, render + noise {:.2} ms; on {} idle cores that is {:.1} frames/s",
+        1e3 * render_cpu / frames as f64,
+        cpu_ms,
+        rayon::current_num_threads(),
+        1e3 * rayon::current_num_threads() as f64 / cpu_ms
+    );
+    let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
+    println!("load average after: {}", load.trim());
     Ok(())
+}
+
+/// CPU seconds (user + system) this process has used, from `/proc/self/stat` (Linux; 0 where
+/// unreadable), assuming 100 clock ticks per second.
+fn cpu_seconds() -> f64 {
+    let Ok(s) = std::fs::read_to_string("/proc/self/stat") else {
+        return 0.0;
+    };
+    // Fields after the command name (which is in parentheses and may hold spaces).
+    let rest = s.rsplit_once(')').map(|(_, r)| r).unwrap_or("");
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let tick = |i: usize| f.get(i).and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0);
+    // utime and stime are fields 14 and 15 of the stat line, 12 and 13 after the name.
+    (tick(11) + tick(12)) / 100.0
 }

@@ -168,20 +168,12 @@ fn render_impl(
             bin.push(ti as u32);
         }
     }
-    let (mut color, mut depth, mut ids, mut normals) = match bg {
-        Some(b) => (
-            b.color.as_slice().to_vec(),
-            b.depth.as_slice().to_vec(),
-            b.ids.as_slice().to_vec(),
-            b.normals.as_slice().to_vec(),
-        ),
-        None => (
-            vec![[0.0f32; 3]; w * h],
-            vec![0.0f32; w * h],
-            vec![NO_SURFACE; w * h],
-            vec![[0.0f32; 3]; w * h],
-        ),
-    };
+    // The background (if any) is copied band by band inside the parallel loop, where the band
+    // then stays in cache for rasterization.
+    let mut color = vec![[0.0f32; 3]; w * h];
+    let mut depth = vec![0.0f32; w * h];
+    let mut ids = vec![NO_SURFACE; w * h];
+    let mut normals = vec![[0.0f32; 3]; w * h];
     let (inv_fx, inv_fy) = (1.0 / camera.fx, 1.0 / camera.fy);
     let rot: Vec<nalgebra::Matrix3<f32>> = items.iter().map(|it| it.pose.rotation.cast()).collect();
     let l = nalgebra::Vector3::from(light.direction);
@@ -194,6 +186,13 @@ fn render_impl(
         .for_each(|(band, (((col, dep), idb), nrm))| {
             let y_start = band * BAND;
             let rows = col.len() / w;
+            if let Some(b) = bg {
+                let r = y_start * w..y_start * w + col.len();
+                col.copy_from_slice(&b.color.as_slice()[r.clone()]);
+                dep.copy_from_slice(&b.depth.as_slice()[r.clone()]);
+                idb.copy_from_slice(&b.ids.as_slice()[r.clone()]);
+                nrm.copy_from_slice(&b.normals.as_slice()[r]);
+            }
             // The background's 1/z takes part in the depth test.
             let mut best_w: Vec<f64> = dep
                 .iter()

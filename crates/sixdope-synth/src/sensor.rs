@@ -10,7 +10,7 @@ use rayon::prelude::*;
 use sixdope_geom::{Image, PinholeCamera};
 
 use crate::raster::RenderOutput;
-use crate::rng::{gauss, hash3, mix64, tri, unit};
+use crate::rng::{gauss, gauss_table, hash3, mix64, unit};
 
 /// How much sensor noise to add.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
@@ -185,6 +185,7 @@ pub fn apply(
     let ray_x: Vec<f32> = (0..w)
         .map(|x| ((x as f64 - camera.cx) / camera.fx) as f32)
         .collect();
+    let lut = gauss_table();
     let cdepth = clean.depth.as_slice();
     let ccolor = clean.color.as_slice();
     let cnorm = clean.normals.as_slice();
@@ -207,12 +208,17 @@ pub fn apply(
             let ray_y = ((y as f64 - camera.cy) / camera.fy) as f32;
             for x in 0..w {
                 let k = y * w + x;
+                // One 64-bit hash per pixel: four 12-bit indices into the normal quantile table
+                // (three colour channels, the per-pixel depth noise) and 16 bits of uniform.
                 let h1 = mix64(fseed ^ (k as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
-                let h2 = mix64(h1);
                 // Colour.
                 let c = ccolor[k];
                 crow[x] = if colour_noise {
-                    let n = [tri(h1 as u32), tri((h1 >> 32) as u32), tri(h2 as u32)];
+                    let n = [
+                        lut[(h1 & 4095) as usize],
+                        lut[((h1 >> 12) & 4095) as usize],
+                        lut[((h1 >> 24) & 4095) as usize],
+                    ];
                     [0, 1, 2].map(|ch| {
                         ((c[ch] * gain + model.color_sigma * n[ch]).clamp(0.0, 255.0) + 0.5) as u8
                     })
@@ -231,7 +237,6 @@ pub fn apply(
                 }) {
                     continue;
                 }
-                let h3 = mix64(h2);
                 // Grazing angle.
                 if grazing {
                     let n = cnorm[k];
@@ -242,7 +247,7 @@ pub fn apply(
                     if d * d < cos_start * cos_start * rl2 {
                         let cosang = (d * d / rl2).sqrt();
                         let p = ((cos_start - cosang) / (cos_start - cos_full).max(1e-6)).min(1.0);
-                        if unit(h3) < p {
+                        if (h1 >> 48) as f32 * (1.0 / 65_536.0) < p {
                             continue;
                         }
                     }
@@ -269,7 +274,11 @@ pub fn apply(
                     if y + 1 < h {
                         look(k + w);
                     }
-                    let u2 = unit(h3 << 24);
+                    let u2 = if nearer || farther {
+                        unit(mix64(h1))
+                    } else {
+                        1.0
+                    };
                     if (nearer && u2 < model.edge_dropout_far)
                         || (farther && u2 < model.edge_dropout_near)
                     {
@@ -279,7 +288,7 @@ pub fn apply(
                 let mut zn = z;
                 if model.depth_sigma_k > 0.0 {
                     let sigma = model.depth_sigma_k * z * z;
-                    let g_iid = tri((h2 >> 32) as u32);
+                    let g_iid = lut[((h1 >> 36) & 4095) as usize];
                     let gx = x as f32 * inv_cell;
                     let gx0 = gx as usize;
                     let tx = gx - gx0 as f32;
