@@ -443,3 +443,44 @@ fn same_seed_same_bytes_and_files_read_back() {
     assert_eq!(body, mesh.vertices.len() * 12 + mesh.faces.len() * 13);
     let _ = ID_OBJECT;
 }
+
+#[test]
+fn motion_blur_smears_colour_only_and_the_sequence_trait_matches() {
+    let sharp = SynthConfig {
+        frames: 4,
+        speed_deg: 12.0,
+        ..clean("builtin:box", 4)
+    };
+    let blurred = SynthConfig {
+        blur_samples: 4,
+        ..sharp.clone()
+    };
+    let (a, b) = (
+        Synthesizer::new(&sharp).unwrap(),
+        Synthesizer::new(&blurred).unwrap(),
+    );
+    let (fa, fb) = (a.frame(3), b.frame(3));
+    assert_eq!(fa.depth, fb.depth);
+    assert_eq!(fa.mask, fb.mask);
+    assert_ne!(fa.rgb, fb.rgb);
+    // Blur spreads the object's colour past its current silhouette (where it was a moment ago).
+    let changed_outside = fa
+        .mask
+        .as_slice()
+        .iter()
+        .zip(fa.rgb.as_slice().iter().zip(fb.rgb.as_slice()))
+        .filter(|(m, (p, q))| !**m && p != q)
+        .count();
+    assert!(changed_outside > 200, "{changed_outside}");
+    // Frame 0 has no previous frame: no blur.
+    assert_eq!(a.frame(0).rgb, b.frame(0).rgb);
+    // The in-memory sequence is the synthesizer's frames.
+    use sixdope_io::Sequence;
+    let seq = sixdope_synth::SynthSequence::new(&blurred).unwrap();
+    assert_eq!(seq.len(), 4);
+    assert_eq!(seq.stem(3), Some("000003"));
+    let f = seq.frame(3).unwrap();
+    assert_eq!(f.rgb, fb.rgb);
+    assert_eq!(f.gt_pose.unwrap(), fb.pose);
+    assert!(seq.frame(4).is_err());
+}
