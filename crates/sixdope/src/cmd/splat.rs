@@ -87,6 +87,7 @@ pub fn model_from_ply(d: &GaussianPlyData) -> SplatModel {
 }
 
 /// Converts a model to the file layout (normals are the surfels' world normals).
+#[cfg(test)]
 pub fn model_to_ply(m: &SplatModel) -> GaussianPlyData {
     let f3 = |v: &[f64; 3]| [v[0] as f32, v[1] as f32, v[2] as f32];
     GaussianPlyData {
