@@ -301,6 +301,69 @@ pub fn match_features(a: &Features, b: &Features, ratio: f32) -> Vec<(usize, usi
     .collect()
 }
 
+/// Guided matching: `b`'s features predicted at pixels `b_in_a` of `a`'s image (`None` when not
+/// predicted, e.g. behind the camera). A pair is a candidate only when the prediction lies within
+/// `radius` pixels of `a`'s keypoint; among candidates, mutual nearest neighbours passing the
+/// ratio test are kept. Much cheaper than [`match_features`] once a pose guess exists, and it
+/// cannot match repeated texture far from where it should be.
+pub fn match_guided(
+    a: &Features,
+    b: &Features,
+    b_in_a: &[Option<[f64; 2]>],
+    radius: f64,
+    ratio: f32,
+) -> Vec<(usize, usize)> {
+    let (na, nb) = (a.len(), b.len());
+    if na == 0 || nb == 0 || b_in_a.len() != nb {
+        return Vec::new();
+    }
+    let r2 = radius * radius;
+    fn desc(f: &Features, i: usize) -> &[f32] {
+        &f.descriptors[i * DESCR_LEN..(i + 1) * DESCR_LEN]
+    }
+    let dist =
+        |x: &[f32], y: &[f32]| -> f32 { x.iter().zip(y).map(|(p, q)| (p - q) * (p - q)).sum() };
+    // Best and second-best distances per feature of `a` and of `b` among candidates.
+    let mut best_a = vec![(usize::MAX, f32::MAX, f32::MAX); na];
+    let mut best_b = vec![(usize::MAX, f32::MAX, f32::MAX); nb];
+    for (j, pj) in b_in_a.iter().enumerate() {
+        let Some([u, v]) = pj else {
+            continue;
+        };
+        for i in 0..na {
+            let [ua, va] = a.pixels[i];
+            if (ua - u) * (ua - u) + (va - v) * (va - v) > r2 {
+                continue;
+            }
+            let d = dist(desc(a, i), desc(b, j));
+            let e = &mut best_a[i];
+            if d < e.1 {
+                *e = (j, d, e.1);
+            } else if d < e.2 {
+                e.2 = d;
+            }
+            let e = &mut best_b[j];
+            if d < e.1 {
+                *e = (i, d, e.1);
+            } else if d < e.2 {
+                e.2 = d;
+            }
+        }
+    }
+    let r2 = ratio * ratio;
+    let mut out = Vec::new();
+    for (i, &(j, d1, d2)) in best_a.iter().enumerate() {
+        if j == usize::MAX || best_b[j].0 != i {
+            continue;
+        }
+        if d2 < f32::MAX && d1 >= r2 * d2 {
+            continue;
+        }
+        out.push((i, j));
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -381,6 +444,26 @@ mod tests {
             })
             .count();
         assert!(good * 10 >= m.len() * 8, "{good} of {} consistent", m.len());
+        // Guided by the true motion, matching finds at least as many consistent pairs.
+        let pred: Vec<Option<[f64; 2]>> = f1
+            .pixels
+            .iter()
+            .map(|&[u1, v1]| {
+                let (dx, dy) = (u1 - 160.0, v1 - 120.0);
+                Some([c * dx + s * dy + 160.0, -s * dx + c * dy + 120.0])
+            })
+            .collect();
+        let g = match_guided(&f0, &f1, &pred, 3.0, 0.8);
+        assert!(g.len() >= good, "guided {} vs {good}", g.len());
+        for &(i, j) in &g {
+            let [u0, v0] = f0.pixels[i];
+            let [pu, pv] = pred[j].expect("predicted");
+            assert!((pu - u0).hypot(pv - v0) <= 3.0);
+        }
+        // A prediction far off finds nothing.
+        let off: Vec<Option<[f64; 2]>> =
+            pred.iter().map(|p| p.map(|[u, v]| [u + 50.0, v])).collect();
+        assert!(match_guided(&f0, &f1, &off, 3.0, 0.8).len() < 3);
         // An empty mask gives nothing, without panicking.
         let empty = Image::filled(320, 240, false);
         assert!(ex.extract(&rgb0, &d0, &empty, &cam, &cfg).is_empty());

@@ -14,7 +14,7 @@ use std::time::Instant;
 use sixdope_geom::{Image, ObjectInCamera, PinholeCamera, Se3, Transform, Vec3};
 
 use crate::TrackError;
-use crate::features::{FeatureConfig, FeatureExtractor, match_features};
+use crate::features::{FeatureConfig, FeatureExtractor, match_features, match_guided};
 use crate::keyframes::{Keyframe, KeyframeConfig, KeyframePool};
 use crate::observation::{DenseConfig, Observation};
 use crate::posegraph::{FeatureEdge, GraphConfig, GraphNode, optimize};
@@ -54,6 +54,8 @@ pub struct TrackerConfig {
     pub optimize_keyframes: bool,
     /// A frame becomes a keyframe only with at least this support.
     pub keyframe_min_support: f64,
+    /// Search radius of guided keyframe matching around the predicted pixel, pixels.
+    pub guided_radius: f64,
     /// Put the previous frame in the pose graph as a fixed node (frame-to-frame odometry term);
     /// otherwise it only seeds the initial estimate.
     pub prev_in_graph: bool,
@@ -77,6 +79,7 @@ impl Default for TrackerConfig {
             optimize_keyframes: false,
             keyframe_min_support: 0.6,
             prev_in_graph: true,
+            guided_radius: 25.0,
         }
     }
 }
@@ -137,6 +140,12 @@ pub struct TrackResult {
     pub keyframes_used: Vec<usize>,
     /// Processing time of this frame, milliseconds.
     pub ms: f64,
+    /// Time spent preparing the frame (features, dense maps), milliseconds.
+    pub ms_observe: f64,
+    /// Time spent matching and in RANSAC, milliseconds.
+    pub ms_match: f64,
+    /// Time spent in the pose graph, milliseconds.
+    pub ms_graph: f64,
     /// Why the frame is lost, when it is.
     pub reason: Option<String>,
 }
@@ -214,6 +223,9 @@ impl Tracker {
             keyframe: false,
             keyframes_used: Vec::new(),
             ms: t0.elapsed().as_secs_f64() * 1e3,
+            ms_observe: 0.0,
+            ms_match: 0.0,
+            ms_graph: 0.0,
             reason: Some(reason),
         }
     }
@@ -256,6 +268,7 @@ impl Tracker {
         if self.pool.is_empty() {
             return self.initialize(obs, t0);
         }
+        let t_obs = Instant::now();
         let was_lost = self.lost;
         // 1. A first estimate: previous frame, then keyframes.
         let mut init: Option<(Se3, usize, Option<FeatureEdge>)> = None;
@@ -347,7 +360,22 @@ impl Tracker {
                 fixed: kf.fixed || !self.cfg.optimize_keyframes,
                 obs: &kf.obs,
             });
-            let m = match_features(&obs.features, &kf.obs.features, self.cfg.match_ratio);
+            // Guided by the initial pose: keyframe features projected into the new image.
+            let t_new_kf = init_pose.inverse() * kf.pose;
+            let proj: Vec<Option<[f64; 2]>> = kf
+                .obs
+                .features
+                .points
+                .iter()
+                .map(|p| frame.camera.project(&t_new_kf.transform_point(p)))
+                .collect();
+            let m = match_guided(
+                &obs.features,
+                &kf.obs.features,
+                &proj,
+                self.cfg.guided_radius,
+                self.cfg.match_ratio,
+            );
             let gate2 = self.cfg.feature_gate * self.cfg.feature_gate;
             let pairs: Vec<(Vec3, Vec3)> = m
                 .iter()
@@ -390,7 +418,10 @@ impl Tracker {
                 }
             }
         }
+        let t_opt = Instant::now();
         let report = optimize(&mut nodes, &edges, &pairs, &self.cfg.graph);
+        let ms_opt = t_opt.elapsed().as_secs_f64() * 1e3;
+        let t_graph = Instant::now();
         let pose = nodes[0].pose;
         let support = report.support.first().copied().unwrap_or(0.0);
         let kf_poses: Vec<(usize, Se3)> =
@@ -453,6 +484,9 @@ impl Tracker {
             keyframe,
             keyframes_used,
             ms: t0.elapsed().as_secs_f64() * 1e3,
+            ms_observe: (t_obs - t0).as_secs_f64() * 1e3,
+            ms_match: (t_graph - t_obs).as_secs_f64() * 1e3 - ms_opt,
+            ms_graph: ms_opt,
             reason: None,
         }
     }
@@ -480,6 +514,9 @@ impl Tracker {
             keyframe: true,
             keyframes_used: Vec::new(),
             ms: t0.elapsed().as_secs_f64() * 1e3,
+            ms_observe: t0.elapsed().as_secs_f64() * 1e3,
+            ms_match: 0.0,
+            ms_graph: 0.0,
             reason: None,
         }
     }

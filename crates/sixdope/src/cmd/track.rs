@@ -119,8 +119,13 @@ pub fn load_model_points(path: &Path) -> anyhow::Result<Vec<Vec3>> {
     }
 }
 
-/// `models/<object>/points.xyz` in the sequence folder's ancestors, for sequences with GT.
+/// The model of a sequence with GT: `SEQ/points.xyz` (what `sixdope synth` writes), else
+/// `models/<object>/points.xyz` in the sequence folder's ancestors.
 fn find_model(seq: &Path, object: Option<&str>) -> Option<PathBuf> {
+    let own = seq.join("points.xyz");
+    if own.is_file() {
+        return Some(own);
+    }
     let obj = object?;
     let mut dir = std::fs::canonicalize(seq).ok()?;
     for _ in 0..4 {
@@ -300,6 +305,9 @@ pub fn track_sequence(
                 "keyframe": res.keyframe,
                 "keyframes_used": res.keyframes_used,
                 "ms": (res.ms * 100.0).round() / 100.0,
+                "ms_observe": (res.ms_observe * 100.0).round() / 100.0,
+                "ms_match": (res.ms_match * 100.0).round() / 100.0,
+                "ms_graph": (res.ms_graph * 100.0).round() / 100.0,
                 "reason": res.reason,
             });
             writeln!(log, "{line}").with_context(|| format!("writing {}", log_path.display()))?;
@@ -375,6 +383,9 @@ fn tune(c: &mut TrackerConfig) {
             "gate" => c.graph.dense_gate_end = f,
             "up" => c.features.upsample_below = f as usize,
             "ratio" => c.match_ratio = f as f32,
+            "radius" => c.guided_radius = f,
+            "maxf" => c.features.max_features = f as usize,
+            "side" => c.features.max_crop_side = f as usize,
             _ => eprintln!("unknown tune key {k}"),
         }
     }
@@ -427,7 +438,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let model = match model {
         Some(m) => Some(m),
         None if !out.gt.is_empty() => match find_model(&args.seq, args.object.as_deref()) {
-            Some(p) => Some(load_model_points(&p)?),
+            Some(p) => {
+                println!("scoring with the model points {}", p.display());
+                Some(load_model_points(&p)?)
+            }
             None => {
                 println!("the sequence has ground truth: pass --eval MODEL to score ADD / ADD-S");
                 None

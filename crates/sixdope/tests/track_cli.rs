@@ -1,0 +1,279 @@
+//! `sixdope track` and `sixdope demo` end to end on small synthetic sequences (written by
+//! `sixdope-synth` into a temporary folder), including bad input: an empty mask, an all-zero depth
+//! image and an unreadable frame mid-sequence must each give a lost/skipped frame with a warning
+//! while tracking goes on and every pose already written stays.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use sixdope_geom::Image;
+use sixdope_synth::{ModelSpec, NoiseLevel, SynthConfig};
+
+fn exe() -> PathBuf {
+    PathBuf::from(env!("CARGO_BIN_EXE_sixdope"))
+}
+
+/// A small 320x240 textured box sequence with ground truth and `points.xyz`.
+fn synth(dir: &Path, frames: usize) {
+    let cfg = SynthConfig {
+        model: "builtin:box".parse::<ModelSpec>().unwrap(),
+        frames,
+        seed: 3,
+        speed_deg: 2.0,
+        occluders: 0,
+        noise: NoiseLevel::Realsense,
+        width: 320,
+        height: 240,
+        distance: 0.5,
+        ..SynthConfig::default()
+    };
+    sixdope_synth::generate(&cfg, dir, &mut |_, _| {}).unwrap();
+}
+
+fn stems(dir: &Path) -> Vec<String> {
+    let mut v: Vec<String> = std::fs::read_dir(dir.join("rgb"))
+        .unwrap()
+        .map(|e| {
+            e.unwrap()
+                .path()
+                .file_stem()
+                .unwrap()
+                .to_string_lossy()
+                .into_owned()
+        })
+        .collect();
+    v.sort();
+    v
+}
+
+struct Run {
+    ok: bool,
+    stdout: String,
+    stderr: String,
+    log: Vec<serde_json::Value>,
+    summary: serde_json::Value,
+}
+
+fn track(seq: &Path, out: &Path, extra: &[&str]) -> Run {
+    let o = Command::new(exe())
+        .arg("track")
+        .arg(seq)
+        .arg("--out")
+        .arg(out)
+        .arg("--quiet")
+        .args(extra)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&o.stdout).into_owned();
+    let stderr = String::from_utf8_lossy(&o.stderr).into_owned();
+    let log = std::fs::read_to_string(out.join("track.jsonl"))
+        .map(|t| {
+            t.lines()
+                .map(|l| serde_json::from_str(l).unwrap())
+                .collect()
+        })
+        .unwrap_or_default();
+    let summary = std::fs::read_to_string(out.join("summary.json"))
+        .map(|t| serde_json::from_str(&t).unwrap())
+        .unwrap_or(serde_json::Value::Null);
+    Run {
+        ok: o.status.success(),
+        stdout,
+        stderr,
+        log,
+        summary,
+    }
+}
+
+fn adds_auc(stdout: &str) -> f64 {
+    let l = stdout
+        .lines()
+        .find(|l| l.starts_with("ADD-S AUC"))
+        .unwrap_or_else(|| panic!("no ADD-S line in {stdout}"));
+    l.split_whitespace().nth(2).unwrap().parse().unwrap()
+}
+
+#[test]
+fn tracks_a_synthetic_box_and_writes_every_output() {
+    let tmp = tempfile::tempdir().unwrap();
+    let seq = tmp.path().join("seq");
+    synth(&seq, 30);
+    let out = tmp.path().join("out");
+    let r = track(
+        &seq,
+        &out,
+        &["--eval", seq.join("points.xyz").to_str().unwrap()],
+    );
+    assert!(r.ok, "{}\n{}", r.stdout, r.stderr);
+    let st = stems(&seq);
+    assert_eq!(r.log.len(), st.len());
+    for (line, stem) in r.log.iter().zip(&st) {
+        assert_eq!(line["stem"], stem.as_str());
+        assert_eq!(line["status"], "ok", "{line}");
+        assert!(out.join("poses").join(format!("{stem}.txt")).is_file());
+    }
+    assert_eq!(r.summary["frames"], 30);
+    assert!(r.summary["keyframes"].as_u64().unwrap() >= 1);
+    assert!(r.summary["mean_ms"].as_f64().unwrap() > 0.0);
+    let auc = adds_auc(&r.stdout);
+    assert!(auc > 90.0, "ADD-S AUC {auc}\n{}", r.stdout);
+    assert!((r.summary["adds_auc"].as_f64().unwrap() - auc).abs() < 0.01);
+    // The written poses are the ones scored: `sixdope eval` agrees.
+    let e = Command::new(exe())
+        .args(["eval", "--gt"])
+        .arg(seq.join("annotated_poses"))
+        .arg("--pred")
+        .arg(out.join("poses"))
+        .arg("--model")
+        .arg(seq.join("points.xyz"))
+        .arg("--json")
+        .output()
+        .unwrap();
+    assert!(e.status.success(), "{}", String::from_utf8_lossy(&e.stderr));
+    let j: serde_json::Value = serde_json::from_slice(&e.stdout).unwrap();
+    assert!((j["adds_auc"].as_f64().unwrap() - auc).abs() < 0.01);
+    // Frame range and stride.
+    let out2 = tmp.path().join("out2");
+    let r2 = track(
+        &seq,
+        &out2,
+        &["--start", "4", "--end", "20", "--stride", "3"],
+    );
+    assert!(r2.ok, "{}", r2.stderr);
+    let got: Vec<&str> = r2.log.iter().map(|l| l["stem"].as_str().unwrap()).collect();
+    let want: Vec<&str> = [4, 7, 10, 13, 16, 19]
+        .iter()
+        .map(|&i| st[i].as_str())
+        .collect();
+    assert_eq!(got, want);
+}
+
+#[test]
+fn bad_frames_are_reported_and_tracking_goes_on() {
+    let tmp = tempfile::tempdir().unwrap();
+    let seq = tmp.path().join("seq");
+    synth(&seq, 24);
+    let st = stems(&seq);
+    // Frame 6: empty mask. Frame 11: all-zero depth. Frame 16: corrupt colour file.
+    sixdope_io::image_io::write_mask_png(
+        &seq.join("masks").join(format!("{}.png", st[6])),
+        &Image::filled(320, 240, false),
+    )
+    .unwrap();
+    sixdope_io::image_io::write_depth_png_mm(
+        &seq.join("depth").join(format!("{}.png", st[11])),
+        &Image::filled(320, 240, 0.0f32),
+    )
+    .unwrap();
+    std::fs::write(
+        seq.join("rgb").join(format!("{}.png", st[16])),
+        b"not a png",
+    )
+    .unwrap();
+    let out = tmp.path().join("out");
+    let r = track(
+        &seq,
+        &out,
+        &["--eval", seq.join("points.xyz").to_str().unwrap()],
+    );
+    assert!(r.ok, "{}\n{}", r.stdout, r.stderr);
+    assert_eq!(r.log.len(), 24, "{}", r.stderr);
+    let status = |i: usize| r.log[i]["status"].as_str().unwrap().to_string();
+    assert_eq!(status(6), "lost");
+    assert!(r.log[6]["reason"].as_str().unwrap().contains("empty mask"));
+    assert_eq!(status(11), "lost");
+    assert_eq!(status(16), "skipped");
+    assert!(
+        r.stderr.contains(&st[6]) && r.stderr.contains("empty mask"),
+        "{}",
+        r.stderr
+    );
+    assert!(r.stderr.contains(&st[11]), "{}", r.stderr);
+    assert!(
+        r.stderr.contains(&format!("skipping frame {}", st[16])),
+        "{}",
+        r.stderr
+    );
+    // The frame after each bad one is tracked again; the others are fine.
+    for i in [7, 12, 17] {
+        assert_eq!(status(i), "relocalized", "frame {i}: {}", r.log[i]);
+    }
+    for i in (0..24).filter(|i| ![6, 7, 11, 12, 16, 17].contains(i)) {
+        assert_eq!(status(i), "ok", "frame {i}: {}", r.log[i]);
+    }
+    // Every frame has a pose file (bad frames carry the last good pose).
+    for s in &st {
+        assert!(out.join("poses").join(format!("{s}.txt")).is_file(), "{s}");
+    }
+    let lost: Vec<&str> = r.summary["lost_frames"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_str().unwrap())
+        .collect();
+    assert_eq!(lost, vec![st[6].as_str(), st[11].as_str()]);
+    assert_eq!(r.summary["skipped_frames"][0], st[16].as_str());
+    assert!(adds_auc(&r.stdout) > 85.0, "{}", r.stdout);
+}
+
+#[test]
+fn missing_depth_file_skips_that_frame_with_a_warning() {
+    let tmp = tempfile::tempdir().unwrap();
+    let seq = tmp.path().join("seq");
+    synth(&seq, 12);
+    let st = stems(&seq);
+    std::fs::remove_file(seq.join("depth").join(format!("{}.png", st[5]))).unwrap();
+    std::fs::remove_file(seq.join("annotated_poses").join(format!("{}.txt", st[5]))).unwrap();
+    let out = tmp.path().join("out");
+    let r = track(&seq, &out, &[]);
+    assert!(r.ok, "{}\n{}", r.stdout, r.stderr);
+    assert!(
+        r.stderr.contains(&st[5]),
+        "no warning naming {}: {}",
+        st[5],
+        r.stderr
+    );
+    assert_eq!(r.log.len(), 11);
+    assert!(r.log.iter().all(|l| l["status"] == "ok"), "{:?}", r.log);
+    assert!(!out.join("poses").join(format!("{}.txt", st[5])).exists());
+}
+
+#[test]
+fn bad_arguments_give_clear_errors() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("out");
+    let r = track(&tmp.path().join("nope"), &out, &[]);
+    assert!(!r.ok);
+    assert!(r.stderr.contains("nope"), "{}", r.stderr);
+    let seq = tmp.path().join("seq");
+    synth(&seq, 3);
+    let r = track(&seq, &out, &["--start", "5"]);
+    assert!(!r.ok);
+    assert!(r.stderr.contains("empty frame range"), "{}", r.stderr);
+    let r = track(&seq, &out, &["--format", "weird"]);
+    assert!(!r.ok);
+    assert!(r.stderr.contains("unknown format"), "{}", r.stderr);
+}
+
+#[test]
+fn demo_runs_with_no_files() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("demo");
+    let o = Command::new(exe())
+        .args([
+            "demo", "--quiet", "--frames", "20", "--width", "320", "--out",
+        ])
+        .arg(&out)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(adds_auc(&stdout) > 85.0, "{stdout}");
+    assert!(stdout.contains(&out.display().to_string()));
+    assert_eq!(std::fs::read_dir(out.join("poses")).unwrap().count(), 20);
+    assert!(out.join("summary.json").is_file() && out.join("gt_poses").is_dir());
+}
