@@ -153,7 +153,7 @@ impl Default for FieldConfig {
                 f_dc: 1e-2,
             },
             pose_lr_translation: 1e-3,
-            pose_lr_rotation: 1e-2,
+            pose_lr_rotation: 4e-3,
             loss: LossWeights::default(),
             anchor_level: 0,
             keyframe_selection: true,

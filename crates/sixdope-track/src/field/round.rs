@@ -196,6 +196,8 @@ pub(crate) fn run_round(field: &mut ObjectField) -> Result<RoundReport, FieldErr
         covered_only: true,
         ..cfg.loss
     };
+    let mut reg_losses: Vec<f64> = Vec::new();
+    let mut rejected: Vec<usize> = Vec::new();
     while !todo.is_empty() {
         let (j, _) = todo
             .iter()
@@ -209,10 +211,11 @@ pub(crate) fn run_round(field: &mut ObjectField) -> Result<RoundReport, FieldErr
             })
             .fold((0, f64::NEG_INFINITY), |a, b| if b.1 > a.1 { b } else { a });
         let v = todo.remove(j);
-        if v != 0 && cfg.register_iterations > 0 {
-            let (p, _) = refine_pose(
+        let k = &field.keyframes[v];
+        let loss = if v != 0 && cfg.register_iterations > 0 {
+            let (p, l) = refine_pose(
                 &model,
-                &field.keyframes[v],
+                k,
                 &base[v],
                 &reg_wts,
                 &centre,
@@ -221,15 +224,31 @@ pub(crate) fn run_round(field: &mut ObjectField) -> Result<RoundReport, FieldErr
                 cfg.pose_lr_rotation,
             )?;
             base[v] = p;
+            l
+        } else {
+            evaluate(&model, k, &base[v], &reg_wts, false)?.parts.total
+        };
+        reg_losses.push(loss);
+        // A view that disagrees with the model so far (median + k MAD) neither grows it nor
+        // takes part in the joint phase.
+        if v != 0 && mad_threshold(&reg_losses, cfg.mad_k, cfg.mad_floor).is_some_and(|t| loss > t)
+        {
+            rejected.push(v);
+            continue;
         }
         if first {
-            let mut tmp = field.keyframes[v].clone();
+            let mut tmp = k.clone();
             tmp.t_cam_obj = base[v];
             let add = grow(&model, std::slice::from_ref(&tmp), &[0], &cfg);
             model.extend(&add);
         }
         known.push(v);
     }
+    let selected: Vec<usize> = selected
+        .iter()
+        .copied()
+        .filter(|i| !rejected.contains(i))
+        .collect();
     density::cap_count(&mut model, cfg.max_splats);
     let (centre, radius) =
         centre_radius(&model.means).ok_or_else(|| FieldError::NotReady("no splats".into()))?;
@@ -367,6 +386,7 @@ pub(crate) fn run_round(field: &mut ObjectField) -> Result<RoundReport, FieldErr
     for i in 0..n_kf {
         let id = field.keyframes[i].id;
         let outlier = thr.is_some_and(|t| final_loss[i] > t);
+        let outlier = outlier || rejected.contains(&i);
         if outlier || (selected.contains(&i) && last_flagged[i]) {
             flagged.push(id);
         }
