@@ -76,6 +76,62 @@ impl RenderCamera {
         Ok(self)
     }
 
+    /// The ROI (at `scale`) of the full image that covers a sphere of `radius` metres around
+    /// `centre_world` (e.g. the object's bounding sphere), plus `margin` pixels, clipped to the
+    /// image: object-centric rendering. Fails when the sphere is behind the camera, off the
+    /// image, or the inputs are not finite / positive.
+    pub fn roi_around(
+        &self,
+        centre_world: &sixdope_geom::Vec3,
+        radius: f64,
+        margin: usize,
+        scale: f64,
+    ) -> Result<Roi, SplatError> {
+        let c = self.t_cam_world.transform_point(centre_world);
+        let valid = c.iter().all(|v| v.is_finite()) && radius > 0.0 && radius.is_finite();
+        if !valid {
+            return Err(SplatError::BadCamera(format!(
+                "ROI sphere centre {c:?} / radius {radius} is not valid"
+            )));
+        }
+        if c.z <= radius + crate::NEAR_PLANE {
+            return Err(SplatError::BadCamera(format!(
+                "ROI sphere (depth {:.3} m, radius {radius} m) is not in front of the camera",
+                c.z
+            )));
+        }
+        let k = &self.intrinsics;
+        // Conservative half-extent of the projected sphere: its tangent cone bounded by the
+        // angle asin(r / |c|) around the centre ray.
+        let dist = c.norm();
+        let half_angle = (radius / dist).asin();
+        let [u, v] = k.project(&c).ok_or_else(|| {
+            SplatError::BadCamera("ROI sphere centre is behind the camera".into())
+        })?;
+        let tan_span = |a: f64| {
+            let th = a.atan();
+            ((th + half_angle).tan() - (th - half_angle).tan()) * 0.5
+        };
+        let hx = k.fx * tan_span(c.x / c.z).max(tan_span(c.y.hypot(c.x) / c.z)) + margin as f64;
+        let hy = k.fy * tan_span(c.y / c.z).max(tan_span(c.y.hypot(c.x) / c.z)) + margin as f64;
+        let x0 = (u - hx).floor().max(0.0);
+        let y0 = (v - hy).floor().max(0.0);
+        let x1 = (u + hx).ceil().min(k.width as f64);
+        let y1 = (v + hy).ceil().min(k.height as f64);
+        if x1 <= x0 || y1 <= y0 {
+            return Err(SplatError::BadCamera(
+                "ROI sphere does not overlap the image".into(),
+            ));
+        }
+        Ok(Roi {
+            x0: x0 as usize,
+            y0: y0 as usize,
+            width: (x1 - x0) as usize,
+            height: (y1 - y0) as usize,
+            scale,
+        })
+    }
+
     /// Full-image intrinsics (OpenCV convention).
     pub fn intrinsics(&self) -> &PinholeCamera {
         &self.intrinsics
@@ -151,6 +207,29 @@ mod tests {
         pose.translation.x = f64::NAN;
         assert!(RenderCamera::new(k, pose).is_err());
         let km = c2.render_matrix();
+        // A 5 cm sphere 0.5 m ahead: about 100 px across at f = 500, inside the ROI.
+        let pose = Se3::from_translation(sixdope_geom::Vec3::new(0.0, 0.0, 0.5));
+        let cam = RenderCamera::new(k, pose).unwrap();
+        let centre = sixdope_geom::Vec3::new(0.05, -0.02, 0.0);
+        let r = cam.roi_around(&centre, 0.05, 4, 1.0).unwrap();
+        let [pu, pv] = k
+            .project(&(centre + sixdope_geom::Vec3::new(0.0, 0.0, 0.5)))
+            .unwrap();
+        assert!(
+            (r.x0 as f64) < pu - 50.0 && (r.x0 + r.width) as f64 > pu + 50.0,
+            "{r:?}"
+        );
+        assert!(
+            (r.y0 as f64) < pv - 50.0 && (r.y0 + r.height) as f64 > pv + 50.0,
+            "{r:?}"
+        );
+        assert!(r.width < 130 && r.height < 130, "{r:?}");
+        assert!(cam.with_roi(r).is_ok());
+        assert!(
+            cam.roi_around(&sixdope_geom::Vec3::new(0.0, 0.0, -1.0), 0.05, 0, 1.0)
+                .is_err()
+        );
+        assert!(cam.roi_around(&centre, f64::NAN, 0, 1.0).is_err());
         assert!((km[(0, 2)] - (v.cx + 0.5)).abs() < 1e-12);
     }
 }
