@@ -49,12 +49,15 @@ fn main() {
         );
         for with_backward in [false, true] {
             let (t0, c0) = (Instant::now(), cpu_seconds());
+            let mut best = f64::INFINITY;
             for _ in 0..iters {
+                let t1 = Instant::now();
                 let r = CpuBackend.forward(&model, &cam).expect("renders");
                 if with_backward {
                     std::hint::black_box(CpuBackend.backward(&model, &cam, &r, &g).expect("grads"));
                 }
                 std::hint::black_box(r);
+                best = best.min(t1.elapsed().as_secs_f64());
             }
             let wall = t0.elapsed().as_secs_f64() / iters as f64;
             let cpu = (cpu_seconds() - c0) / iters as f64;

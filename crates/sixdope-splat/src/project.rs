@@ -32,8 +32,11 @@ pub(crate) struct Projected {
     pub depth: f64,
     /// Quadratic form `Q = M^-T diag(1, 1, -m_cut) M^-1` of the cut-off conic in homogeneous
     /// sample coordinates, `[Q00, Q01, Q02, Q11, Q12, Q22]`: `P^T Q P <= 0` exactly where
-    /// `u^2 + v^2 <= m_cut`. `None` when `M` is ill-conditioned (rows then use the whole box).
+    /// `u^2 + v^2 <= m_cut`. `None` when `M` is ill-conditioned or the conic is not an ellipse
+    /// in `p_x` (`Q00` not clearly positive): rows then use the whole box.
     pub conic: Option<[f64; 6]>,
+    /// `1 / (2 Q00)`, for the chord of each row.
+    pub inv_2q00: f64,
 }
 
 /// Camera-frame quantities of one splat.
@@ -158,7 +161,11 @@ fn project_one(
     let (x0, x1) = to_range(lo_x, hi_x, width)?;
     let (y0, y1) = to_range(lo_y, hi_y, height)?;
     let nf = f.n * f.flip;
-    let conic = cutoff_conic(&m, m_cut);
+    let conic = cutoff_conic(&m, m_cut).filter(|q| {
+        let qmax = q.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+        q[0] > 1e-9 * qmax
+    });
+    let inv_2q00 = conic.map_or(0.0, |q| 0.5 / q[0]);
     Some(Projected {
         idx: i as u32,
         bbox: [x0, y0, x1, y1],
@@ -180,6 +187,7 @@ fn project_one(
         normal: [nf.x, nf.y, nf.z],
         depth: f.mu_c.z,
         conic,
+        inv_2q00,
     })
 }
 

@@ -131,7 +131,7 @@ struct Row {
 }
 
 /// Columns `[lo, hi]` of row `y` (clipped to `[xa, xb]`) where splat `s` can reach alpha 1/255:
-/// the hull of the cut-off conic's chord and the 2D filter circle's chord, widened by a pixel.
+/// the hull of the cut-off conic's chord and the 2D filter circle's chord.
 #[inline(always)]
 fn row_span(s: &Projected, y: usize, xa: usize, xb: usize) -> Option<(usize, usize)> {
     let Some(q) = s.conic else {
@@ -152,16 +152,11 @@ fn row_span(s: &Projected, y: usize, xa: usize, xb: usize) -> Option<(usize, usi
     let a = q[0];
     let b = 2.0 * (q[1] * py + q[2]);
     let c = q[3] * py * py + 2.0 * q[4] * py + q[5];
-    let qmax = q.iter().fold(0.0f64, |m, v| m.max(v.abs()));
-    let bounded = a > 1e-9 * qmax;
-    if !bounded {
-        return Some((xa, xb));
-    }
     let disc = b * b - 4.0 * a * c;
     if disc >= 0.0 {
         let sq = disc.sqrt();
-        lo = lo.min((-b - sq) / (2.0 * a));
-        hi = hi.max((-b + sq) / (2.0 * a));
+        lo = lo.min((-b - sq) * s.inv_2q00);
+        hi = hi.max((-b + sq) * s.inv_2q00);
     }
     let nonempty = lo <= hi;
     if !nonempty {
