@@ -220,8 +220,7 @@ pub(crate) fn run_round(field: &mut ObjectField) -> Result<RoundReport, FieldErr
                 &reg_wts,
                 &centre,
                 cfg.register_iterations,
-                cfg.pose_lr_translation,
-                cfg.pose_lr_rotation,
+                (cfg.pose_lr_translation, cfg.pose_lr_rotation),
             )?;
             base[v] = p;
             l
@@ -373,8 +372,7 @@ pub(crate) fn run_round(field: &mut ObjectField) -> Result<RoundReport, FieldErr
             &refine_wts,
             &centre,
             cfg.refine_iterations,
-            cfg.pose_lr_translation,
-            cfg.pose_lr_rotation,
+            (cfg.pose_lr_translation, cfg.pose_lr_rotation),
         )?;
         final_loss[i] = best_loss;
         refined.push(best);
@@ -436,8 +434,7 @@ fn refine_pose(
     wts: &LossWeights,
     centre: &Vec3,
     iters: usize,
-    lr_t: f64,
-    lr_r: f64,
+    (lr_t, lr_r): (f64, f64),
 ) -> Result<(Se3, f64), FieldError> {
     let mut st = PoseState::new(start, centre);
     let (mut best, mut best_loss) = (*start, f64::INFINITY);
