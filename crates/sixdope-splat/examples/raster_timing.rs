@@ -62,13 +62,14 @@ fn main() {
             let wall = t0.elapsed().as_secs_f64() / iters as f64;
             let cpu = (cpu_seconds() - c0) / iters as f64;
             println!(
-                "  {:<17} wall {:8.2} ms/iter, CPU {:8.2} ms/iter ({} rayon threads)",
+                "  {:<17} wall {:8.2} ms/iter (best {:8.2}), CPU {:8.2} ms/iter ({} rayon threads)",
                 if with_backward {
                     "forward+backward"
                 } else {
                     "forward"
                 },
                 wall * 1e3,
+                best * 1e3,
                 cpu * 1e3,
                 rayon::current_num_threads()
             );
