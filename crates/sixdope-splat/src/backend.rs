@@ -163,6 +163,13 @@ impl CpuSaved {
         self.proj.len()
     }
 
+    /// Work counts of this render: (candidate pixel visits, visits to unsaturated pixels,
+    /// composited splat-pixel pairs). For profiling tests.
+    #[cfg(test)]
+    pub(crate) fn work(&self) -> (usize, usize, usize) {
+        raster::count_work(&self.proj, &self.tiles)
+    }
+
     /// Total number of splat-tile pairs (the size of the tile lists).
     pub fn intersections(&self) -> usize {
         self.tiles.entries.len()
@@ -323,5 +330,71 @@ impl Backend for CpuBackend {
             splats: sg,
             camera: cam,
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::{Splat, matrix_to_quat};
+    use rand::{Rng, SeedableRng};
+    use sixdope_geom::{Mat3, PinholeCamera, Se3, Vec3, so3};
+
+    /// Prints the work of the 20k-splat benchmark scene (run with `--ignored --nocapture`).
+    #[test]
+    #[ignore]
+    fn work_of_the_object_benchmark_scene() {
+        let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+        let mut m = SplatModel::new();
+        while m.len() < 20_000 {
+            let d = Vec3::new(
+                r.random_range(-1.0..1.0),
+                r.random_range(-1.0..1.0),
+                r.random_range(-1.0..1.0),
+            );
+            if d.norm() > 1.0 || d.norm() < 1e-3 {
+                continue;
+            }
+            let n = d.normalize();
+            let a = if n.x.abs() < 0.9 {
+                Vec3::x()
+            } else {
+                Vec3::y()
+            };
+            let t1 = n.cross(&a).normalize();
+            let rot = Mat3::from_columns(&[t1, n.cross(&t1), n]);
+            let p = n * 0.05;
+            m.push(Splat {
+                mean: [p.x, p.y, p.z],
+                quat: matrix_to_quat(&rot),
+                scales: [
+                    r.random_range(0.0008..0.0016),
+                    r.random_range(0.0008..0.0016),
+                ],
+                opacity: r.random_range(0.5..0.95),
+                color: [0.5; 3],
+            });
+        }
+        let k = PinholeCamera::new(600.0, 600.0, 319.5, 239.5, 640, 480).unwrap();
+        let pose = Se3::new(
+            so3::exp(&Vec3::new(0.3, 0.2, 0.0)),
+            Vec3::new(0.0, 0.0, 0.4),
+        );
+        let cam = RenderCamera::new(k, pose)
+            .unwrap()
+            .with_roi(crate::Roi {
+                x0: 240,
+                y0: 160,
+                width: 160,
+                height: 160,
+                scale: 1.0,
+            })
+            .unwrap();
+        let rr = CpuBackend.forward(&m, &cam).unwrap();
+        let (cand, live, hits) = rr.saved.work();
+        println!(
+            "entries {}, candidate visits {cand}, unsaturated visits {live}, composited pairs {hits}",
+            rr.saved.intersections()
+        );
     }
 }

@@ -98,7 +98,8 @@ fn tile_range(p: &Projected) -> (usize, usize, usize, usize) {
 
 /// Everything the per-pixel math derives from one splat at one pixel.
 struct Hit {
-    cz: f64,
+    /// `1 / (h_u x h_v).z`.
+    inv_cz: f64,
     u: f64,
     v: f64,
     /// `true` when the ray-splat term `u^2 + v^2` is the minimum (else the 2D filter).
@@ -241,7 +242,7 @@ fn hit(s: &Projected, r: &Row, x: usize) -> Option<Hit> {
     }
     let m = &s.m;
     Some(Hit {
-        cz,
+        inv_cz: inv,
         u,
         v,
         use_3d,
@@ -391,6 +392,49 @@ fn forward_tile(
     out
 }
 
+/// Work counts of a forward pass (for profiling): candidate pixel visits inside the row spans,
+/// visits to pixels not yet saturated, and splat-pixel pairs that were composited.
+#[cfg(test)]
+pub(crate) fn count_work(proj: &[Projected], tiles: &Tiles) -> (usize, usize, usize) {
+    let (mut cand, mut live, mut hits) = (0, 0, 0);
+    for t in 0..tiles.n_tiles() {
+        let (x0, y0, x1, y1) = tiles.rect(t);
+        let list = &tiles.entries[tiles.offsets[t]..tiles.offsets[t + 1]];
+        let tw = x1 - x0;
+        let mut tr = vec![1.0f64; tw * (y1 - y0)];
+        let mut done = vec![false; tw * (y1 - y0)];
+        for &e in list {
+            let s = &proj[e as usize];
+            let Some((xa, xb, ya, yb)) = clip(s, x0, y0, x1, y1) else {
+                continue;
+            };
+            for y in ya..=yb {
+                let Some((xl, xh)) = row_span(s, y, xa, xb) else {
+                    continue;
+                };
+                let r = row(s, y);
+                for x in xl..=xh {
+                    cand += 1;
+                    let p = (y - y0) * tw + x - x0;
+                    if done[p] {
+                        continue;
+                    }
+                    live += 1;
+                    if let Some(h) = hit(s, &r, x) {
+                        if tr[p] * (1.0 - h.alpha) < MIN_TRANSMITTANCE {
+                            done[p] = true;
+                        } else {
+                            hits += 1;
+                            tr[p] *= 1.0 - h.alpha;
+                        }
+                    }
+                }
+            }
+        }
+    }
+    (cand, live, hits)
+}
+
 #[cfg(test)]
 mod tests {
     #[test]
@@ -512,17 +556,18 @@ where
                 let g = &ps.g;
                 let w = h.alpha * ps.t;
                 let one_m = 1.0 - h.alpha;
+                let inv_one_m = 1.0 / one_m;
                 let phi =
                     dot3(&g.color, &s.color) + g.alpha + g.depth * h.z + dot3(&g.normal, &s.normal);
                 ps.phi_pre += w * phi;
-                let mut g_alpha = ps.t * phi - (ps.phi_total - ps.phi_pre) / one_m;
+                let mut g_alpha = ps.t * phi - (ps.phi_total - ps.phi_pre) * inv_one_m;
                 let mut g_z = w * g.depth;
                 if g.dist != 0.0 {
                     let a_after = ps.out.alpha - ps.acc_w - w;
                     let d_after = ps.out.depth - ps.acc_wz - w * h.z;
                     let e_m = 2.0 * (h.z * ps.acc_w - ps.acc_wz) + 2.0 * (d_after - h.z * a_after);
                     ps.e_pre += e_m * w;
-                    g_alpha += g.dist * (e_m * ps.t - (2.0 * ps.out.dist - ps.e_pre) / one_m);
+                    g_alpha += g.dist * (e_m * ps.t - (2.0 * ps.out.dist - ps.e_pre) * inv_one_m);
                     g_z += g.dist * 2.0 * w * (ps.acc_w - a_after);
                 }
                 if j as u32 == ps.out.median_idx {
@@ -556,12 +601,17 @@ where
                     // m = 2 |pi - p|^2, pi = (M02 / M22, M12 / M22).
                     let gpx = g_m * 4.0 * (s.mean2d[0] - px);
                     let gpy = g_m * 4.0 * (s.mean2d[1] - py);
-                    acc.m[2] += gpx / m[8];
-                    acc.m[5] += gpy / m[8];
-                    acc.m[8] -= (gpx * s.mean2d[0] + gpy * s.mean2d[1]) / m[8];
+                    let inv_z = 1.0 / m[8];
+                    acc.m[2] += gpx * inv_z;
+                    acc.m[5] += gpy * inv_z;
+                    acc.m[8] -= (gpx * s.mean2d[0] + gpy * s.mean2d[1]) * inv_z;
                 }
                 // (u, v) = c.xy / c.z, c = h_u x h_v.
-                let gc = [g_u / h.cz, g_v / h.cz, -(g_u * h.u + g_v * h.v) / h.cz];
+                let gc = [
+                    g_u * h.inv_cz,
+                    g_v * h.inv_cz,
+                    -(g_u * h.u + g_v * h.v) * h.inv_cz,
+                ];
                 let hu = [px * m[6] - m[0], px * m[7] - m[1], px * m[8] - m[2]];
                 let g_hu = cross(&r.hv, &gc);
                 let g_hv = cross(&gc, &hu);
