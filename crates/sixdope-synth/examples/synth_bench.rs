@@ -29,10 +29,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let synth = Synthesizer::new(&config)?;
     let faces = synth.object().mesh.faces.len();
     println!(
-        "model {} ({} faces, texture {:?}) prepared in {:.2} s; {} threads",
+        "model {} ({} faces, texture {:?}, closed so back faces culled: {}) prepared in {:.2} s; {} threads",
         config.model,
         faces,
         synth.object().mesh.texture.size(),
+        synth.object().mesh.closed,
         t.elapsed().as_secs_f64(),
         rayon::current_num_threads()
     );

@@ -26,6 +26,9 @@ pub struct RenderMesh {
     pub normals: Vec<[[f32; 3]; 3]>,
     /// The texture every face samples.
     pub texture: Arc<Texture>,
+    /// `true` when the mesh is closed and wound outward (see [`RenderMesh::detect_closed`]):
+    /// the rasterizer then skips faces turned away from the camera, which it never sees.
+    pub closed: bool,
 }
 
 impl RenderMesh {
@@ -74,6 +77,52 @@ impl RenderMesh {
         self.normals.extend(other.normals);
     }
 
+    /// Sets [`RenderMesh::closed`] when, with vertices welded by position (to 1 micrometre, so
+    /// UV seams do not count as holes), every directed edge is matched by exactly one opposite
+    /// edge (a closed, consistently wound surface) and the enclosed signed volume is positive
+    /// (wound outward). Meshes that fail are drawn without back-face culling, which is always
+    /// correct, only slower.
+    pub fn detect_closed(mut self) -> Self {
+        let key = |p: &Vec3| {
+            let q = |v: f64| (v * 1e6).round() as i64;
+            (q(p.x), q(p.y), q(p.z))
+        };
+        let mut slot: HashMap<(i64, i64, i64), u32> = HashMap::new();
+        let ids: Vec<u32> = self
+            .positions
+            .iter()
+            .map(|p| {
+                let n = slot.len() as u32;
+                *slot.entry(key(p)).or_insert(n)
+            })
+            .collect();
+        let mut edges: HashMap<(u32, u32), i32> = HashMap::new();
+        for f in &self.faces {
+            let w = f.map(|i| ids[i as usize]);
+            if w[0] == w[1] || w[1] == w[2] || w[0] == w[2] {
+                continue;
+            }
+            for k in 0..3 {
+                let (a, b) = (w[k], w[(k + 1) % 3]);
+                *edges.entry((a, b)).or_insert(0) += 1;
+            }
+        }
+        let consistent = !edges.is_empty()
+            && edges
+                .iter()
+                .all(|(&(a, b), &n)| n == 1 && edges.get(&(b, a)) == Some(&1));
+        let volume: f64 = self
+            .faces
+            .iter()
+            .map(|f| {
+                let [a, b, c] = f.map(|i| self.positions[i as usize]);
+                a.dot(&b.cross(&c)) / 6.0
+            })
+            .sum();
+        self.closed = consistent && volume > 0.0;
+        self
+    }
+
     /// Axis-aligned bounds of the vertices (`None` when empty).
     pub fn bounds(&self) -> Option<(Vec3, Vec3)> {
         sixdope_geom::cloud::bounds(&self.positions)
@@ -108,6 +157,7 @@ impl RenderMesh {
             uvs: Vec::new(),
             normals: Vec::new(),
             texture,
+            closed: false,
         };
         for j in 0..nv {
             for i in 0..nu {
@@ -294,7 +344,7 @@ fn builtin_box() -> RenderMesh {
             Some(m) => m.append(face),
         }
     }
-    out.expect("six faces")
+    out.expect("six faces").detect_closed()
 }
 
 fn builtin_can() -> RenderMesh {
@@ -351,7 +401,7 @@ fn builtin_can() -> RenderMesh {
         });
         side.append(cap);
     }
-    side
+    side.detect_closed()
 }
 
 /// Reads a textured OBJ through `sixdope_io::mesh::obj` (its MTL and `map_Kd` image). When the
@@ -411,7 +461,9 @@ fn load_obj(path: &Path, untextured: bool) -> Result<(RenderMesh, Vec<String>), 
             uvs,
             normals,
             texture: Arc::new(texture),
-        },
+            closed: false,
+        }
+        .detect_closed(),
         warnings,
     ))
 }
@@ -480,6 +532,7 @@ mod tests {
                 Builtin::Can => std::f64::consts::PI * 0.034f64.powi(2) * 0.1,
             };
             assert!((vol - expect).abs() < 0.01 * expect, "{b:?} {vol} {expect}");
+            assert!(o.mesh.closed, "{b:?} should be detected as closed");
             for (i, n) in o.mesh.normals.iter().enumerate() {
                 let g = m.face_normal(i);
                 let avg = Vec3::new(
@@ -506,6 +559,7 @@ mod tests {
         assert!(e.contains("q.mtl") && e.contains("--untextured"), "{e}");
         let o = SynthObject::load_obj(&obj, true).unwrap();
         assert_eq!(o.mesh.faces.len(), 2);
+        assert!(!o.mesh.closed, "an open quad is not closed");
         assert_eq!(o.warnings.len(), 1);
         std::fs::write(dir.path().join("q.mtl"), "newmtl m\nmap_Kd tex.png\n").unwrap();
         let e = SynthObject::load_obj(&obj, false).unwrap_err().to_string();

@@ -156,7 +156,15 @@ fn render_impl(
                         - (uv[2][0] - uv[0][0]) * (uv[1][1] - uv[0][1]))
                         as f64)
                         .abs();
-                setup_face(camera, &p, ii as u32, fi as u32, uv_area * tex_area, levels)
+                setup_face(
+                    camera,
+                    &p,
+                    ii as u32,
+                    fi as u32,
+                    uv_area * tex_area,
+                    levels,
+                    it.mesh.closed,
+                )
             })
         })
         .collect();
@@ -332,7 +340,8 @@ fn span(t: &Tri, y: f64) -> Option<(usize, usize)> {
 }
 
 /// Clips a camera-frame face against the near plane, projects it, and returns its screen
-/// triangles (0, 1 or 2).
+/// triangles (0, 1 or 2; none for a back face of a closed mesh when `cull`).
+#[allow(clippy::too_many_arguments)]
 fn setup_face(
     cam: &PinholeCamera,
     p: &[Vec3; 3],
@@ -340,6 +349,7 @@ fn setup_face(
     face: u32,
     texel_area: f64,
     levels: usize,
+    cull: bool,
 ) -> impl Iterator<Item = Tri> + use<> {
     let mut out: [Option<Tri>; 2] = [None, None];
     if p.iter().all(|q| q.z >= Z_NEAR) {
@@ -351,6 +361,7 @@ fn setup_face(
             face,
             texel_area,
             levels,
+            cull,
         );
     } else if p.iter().any(|q| q.z >= Z_NEAR) {
         // Sutherland-Hodgman against z = Z_NEAR, carrying barycentrics of the original face.
@@ -385,12 +396,13 @@ fn setup_face(
                 };
                 a2(&b)
             };
-            out[k - 1] = project_tri(cam, &q, bf, item, face, texel_area * share, levels);
+            out[k - 1] = project_tri(cam, &q, bf, item, face, texel_area * share, levels, cull);
         }
     }
     out.into_iter().flatten()
 }
 
+#[allow(clippy::too_many_arguments)]
 fn project_tri(
     cam: &PinholeCamera,
     p: &[Vec3; 3],
@@ -399,11 +411,14 @@ fn project_tri(
     face: u32,
     texel_area: f64,
     levels: usize,
+    cull: bool,
 ) -> Option<Tri> {
     let s = p.map(|q| [cam.fx * q.x / q.z + cam.cx, cam.fy * q.y / q.z + cam.cy]);
     let area2 =
         (s[1][0] - s[0][0]) * (s[2][1] - s[0][1]) - (s[2][0] - s[0][0]) * (s[1][1] - s[0][1]);
-    if area2.is_nan() || area2.abs() <= 1e-12 {
+    // With x right and y down, a face wound counter-clockwise seen from outside has negative
+    // screen area when it faces the camera: positive area is a back face.
+    if area2.is_nan() || area2.abs() <= 1e-12 || (cull && area2 > 0.0) {
         return None;
     }
     let xmin = s[0][0].min(s[1][0]).min(s[2][0]).ceil();

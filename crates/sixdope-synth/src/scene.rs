@@ -220,7 +220,7 @@ pub fn hand_mesh(scale: f64, tex: Arc<crate::Texture>) -> RenderMesh {
     let arm = RenderMesh::capsule(0.2 * s, 0.03 * s, tex);
     let t = Se3::from_translation(Vec3::new(0.0, -0.15 * s, 0.0)) * rot_x_to_y;
     parts.push(moved(&arm, &t));
-    merge(parts)
+    merge(parts).detect_closed()
 }
 
 /// Directions on the unit sphere, quasi-uniform (Fibonacci lattice).
@@ -517,7 +517,7 @@ fn full_occluder(
         &arm,
         &(Se3::from_translation(Vec3::new(0.0, rho * 1.1 + 0.12, 0.0)) * rot_x_to_y),
     );
-    let mesh = merge(vec![palm, arm]);
+    let mesh = merge(vec![palm, arm]).detect_closed();
     let start = a.saturating_sub(RAMP);
     let end = (b + RAMP).min(n);
     let mut out = vec![None; n];

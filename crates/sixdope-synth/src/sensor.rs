@@ -206,25 +206,34 @@ pub fn apply(
             let gy0 = gy as usize;
             let ty = gy - gy0 as f32;
             let ray_y = ((y as f64 - camera.cy) / camera.fy) as f32;
-            for x in 0..w {
-                let k = y * w + x;
-                // One 64-bit hash per pixel: four 12-bit indices into the normal quantile table
-                // (three colour channels, the per-pixel depth noise) and 16 bits of uniform.
-                let h1 = mix64(fseed ^ (k as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
-                // Colour.
-                let c = ccolor[k];
-                crow[x] = if colour_noise {
-                    let n = [
-                        lut[(h1 & 4095) as usize],
-                        lut[((h1 >> 12) & 4095) as usize],
-                        lut[((h1 >> 24) & 4095) as usize],
+            // One 64-bit hash per pixel: four 12-bit indices into the normal quantile table
+            // (three colour channels, the per-pixel depth noise) and 16 bits of uniform. Tight
+            // separate loops (hashes, colour, depth) pipeline far better than one fused loop.
+            let row0 = y * w;
+            let hs: Vec<u64> = (0..w)
+                .map(|x| mix64(fseed ^ ((row0 + x) as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)))
+                .collect();
+            let crow_in = &ccolor[row0..row0 + w];
+            if colour_noise {
+                let sg = model.color_sigma;
+                for ((o, c), &h1) in crow.iter_mut().zip(crow_in).zip(&hs) {
+                    let n0 = lut[(h1 & 4095) as usize];
+                    let n1 = lut[((h1 >> 12) & 4095) as usize];
+                    let n2 = lut[((h1 >> 24) & 4095) as usize];
+                    *o = [
+                        ((c[0] * gain + sg * n0).clamp(0.0, 255.0) + 0.5) as u8,
+                        ((c[1] * gain + sg * n1).clamp(0.0, 255.0) + 0.5) as u8,
+                        ((c[2] * gain + sg * n2).clamp(0.0, 255.0) + 0.5) as u8,
                     ];
-                    [0, 1, 2].map(|ch| {
-                        ((c[ch] * gain + model.color_sigma * n[ch]).clamp(0.0, 255.0) + 0.5) as u8
-                    })
-                } else {
-                    [0, 1, 2].map(|ch| ((c[ch] * gain).clamp(0.0, 255.0) + 0.5) as u8)
-                };
+                }
+            } else {
+                for (o, c) in crow.iter_mut().zip(crow_in) {
+                    *o = c.map(|v| ((v * gain).clamp(0.0, 255.0) + 0.5) as u8);
+                }
+            }
+            for x in 0..w {
+                let k = row0 + x;
+                let h1 = hs[x];
                 // Depth.
                 let z = cdepth[k];
                 if z <= 0.0 {

@@ -484,3 +484,43 @@ fn motion_blur_smears_colour_only_and_the_sequence_trait_matches() {
     assert_eq!(f.gt_pose.unwrap(), fb.pose);
     assert!(seq.frame(4).is_err());
 }
+
+#[test]
+fn back_face_culling_changes_nothing_visible() {
+    let c = cam();
+    for m in ["builtin:box", "builtin:can"] {
+        let s = Synthesizer::new(&clean(m, 1)).unwrap();
+        let closed = s.object().mesh.clone();
+        assert!(closed.closed, "{m}");
+        let open = RenderMesh {
+            closed: false,
+            ..closed.clone()
+        };
+        let pose = Se3::new(
+            sixdope_geom::so3::exp(&Vec3::new(0.7, -0.4, 0.3)),
+            Vec3::new(0.01, 0.02, 0.5),
+        );
+        let l = Light::default();
+        let a = render(
+            &c,
+            &[RenderItem {
+                mesh: &closed,
+                pose,
+                id: 1,
+            }],
+            &l,
+        );
+        let b = render(
+            &c,
+            &[RenderItem {
+                mesh: &open,
+                pose,
+                id: 1,
+            }],
+            &l,
+        );
+        assert_eq!(a.ids, b.ids, "{m}");
+        assert_eq!(a.depth, b.depth, "{m}");
+        assert!(a.mask(1).count() > 5000);
+    }
+}
