@@ -439,3 +439,83 @@ fn worker_runs_rounds_and_returns_poses_without_blocking() {
     }
     assert_eq!(got.len(), 3);
 }
+
+/// With `SIXDOPE_DATA` set: 8 keyframes of mustard0 with FoundationPose poses perturbed by
+/// 1 cm / 3 deg (all but the first), one round; prints time and pose-error reduction.
+#[test]
+fn mustard0_one_round() {
+    let Ok(root) = std::env::var("SIXDOPE_DATA") else {
+        eprintln!("skipped: SIXDOPE_DATA is not set");
+        return;
+    };
+    let dir = std::path::Path::new(&root).join("mustard0");
+    let opts = sixdope_io::sequence::OpenOptions {
+        poses_dir: Some(dir.join("poses_foundationpose")),
+        ..Default::default()
+    };
+    let seq = sixdope_io::sequence::open_sequence(&dir, &opts).unwrap();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+    let mut field = ObjectField::new(FieldConfig::default());
+    let mut gt = std::collections::HashMap::new();
+    for (n, i) in (0..seq.len()).step_by(seq.len() / 8).take(8).enumerate() {
+        let f = seq.frame(i).unwrap();
+        let pose = *f.gt_pose.unwrap().se3();
+        gt.insert(i, pose);
+        let t = if n == 0 {
+            pose
+        } else {
+            perturb(&pose, 0.01, 3f64.to_radians(), &mut rng)
+        };
+        let kf = KeyframeInput {
+            id: i,
+            rgb: f.rgb,
+            depth: f.depth,
+            mask: f.mask.unwrap(),
+            camera: f.camera,
+            t_cam_obj: t,
+        };
+        if let Err(e) = field.add_keyframe(kf) {
+            eprintln!("keyframe {i} skipped: {e}");
+        }
+    }
+    let err = |poses: &[(usize, Se3)]| {
+        let v: Vec<(f64, f64)> = poses
+            .iter()
+            .skip(1)
+            .map(|(id, p)| pose_error(p, &gt[id]))
+            .collect();
+        let n = v.len() as f64;
+        (
+            v.iter().map(|e| e.0).sum::<f64>() / n,
+            v.iter().map(|e| e.1).sum::<f64>() / n,
+        )
+    };
+    let before = err(&field.keyframe_poses());
+    let t0 = Instant::now();
+    let report = field.run_round().unwrap();
+    let secs = t0.elapsed().as_secs_f64();
+    let after = err(&report.poses);
+    for (id, p) in &report.poses {
+        let e = pose_error(p, &gt[id]);
+        eprintln!(
+            "  frame {id}: {:.2} mm {:.2} deg",
+            e.0 * 1e3,
+            e.1.to_degrees()
+        );
+    }
+    eprintln!(
+        "mustard0: mean error {:.2} mm / {:.2} deg -> {:.2} mm / {:.2} deg ({:.1}x / {:.1}x) \
+         in {secs:.2} s, {} splats, selected {:?}, flagged {:?}, warnings {:?}",
+        before.0 * 1e3,
+        before.1.to_degrees(),
+        after.0 * 1e3,
+        after.1.to_degrees(),
+        before.0 / after.0,
+        before.1 / after.1,
+        report.splats,
+        report.selected,
+        report.flagged,
+        report.warnings
+    );
+    assert!(after.0 < before.0, "{before:?} -> {after:?}");
+}
