@@ -192,26 +192,30 @@ fn row(s: &Projected, y: usize) -> Row {
 }
 
 /// `exp(x)` for `x` in `[-6, 0]` (the range of the 2DGS kernel above the 1/255 cut-off):
-/// `exp(x / 32)` by its degree-8 Taylor polynomial (error < 1e-12 on `[-0.19, 0]`), squared five
-/// times; relative error below 1e-10. Inlined and branch-free, it is several times cheaper than
-/// the libm call in the per-pixel loop.
+/// `2^n exp(r)` with `n = round(x / ln 2)`, `|r| <= ln 2 / 2`, and `exp(r)` by its degree-10
+/// Taylor polynomial evaluated with Estrin's scheme (short dependency chains); relative error
+/// below 1e-12. Inlined and branch-free, it is cheaper than the libm call in the per-pixel loop.
 #[inline(always)]
 fn exp_neg(x: f64) -> f64 {
-    let y = x * (1.0 / 32.0);
-    let mut p = 1.0 / 40320.0;
-    p = p * y + 1.0 / 5040.0;
-    p = p * y + 1.0 / 720.0;
-    p = p * y + 1.0 / 120.0;
-    p = p * y + 1.0 / 24.0;
-    p = p * y + 1.0 / 6.0;
-    p = p * y + 0.5;
-    p = p * y + 1.0;
-    p = p * y + 1.0;
-    let p2 = p * p;
-    let p4 = p2 * p2;
-    let p8 = p4 * p4;
-    let p16 = p8 * p8;
-    p16 * p16
+    const LN2_HI: f64 = 0.693_147_180_369_123_8;
+    const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
+    // Truncation of a negative value rounds up: n = ceil(x / ln2 - 0.5), i.e. round-to-nearest.
+    let n = (x * std::f64::consts::LOG2_E - 0.5) as i64;
+    let nf = n as f64;
+    let r = (x - nf * LN2_HI) - nf * LN2_LO;
+    let r2 = r * r;
+    let r4 = r2 * r2;
+    let r8 = r4 * r4;
+    let q0 = 1.0 + r;
+    let q1 = 0.5 + r * (1.0 / 6.0);
+    let q2 = 1.0 / 24.0 + r * (1.0 / 120.0);
+    let q3 = 1.0 / 720.0 + r * (1.0 / 5040.0);
+    let q4 = 1.0 / 40320.0 + r * (1.0 / 362_880.0);
+    let q5 = 1.0 / 3_628_800.0;
+    let p = (q0 + q1 * r2) + (q2 + q3 * r2) * r4 + (q4 + q5 * r2) * r8;
+    // 2^n for n in [-1022, 0] from its bits.
+    let scale = f64::from_bits(((n.max(-1022) + 1023) as u64) << 52);
+    p * scale
 }
 
 /// Evaluates splat `s` at the pixel of column `x` on row `r`; `None` when it does not
@@ -445,7 +449,7 @@ mod tests {
             let e = x.exp();
             worst = worst.max((super::exp_neg(x) - e).abs() / e);
         }
-        assert!(worst < 1e-10, "{worst:e}");
+        assert!(worst < 1e-12, "{worst:e}");
     }
 }
 
