@@ -426,6 +426,7 @@ fn worker_runs_rounds_and_returns_poses_without_blocking() {
             round_every: std::time::Duration::from_secs(600),
             min_keyframes: 3,
             manual: false,
+            threads: 2,
         },
     );
     for (i, p) in poses.iter().enumerate().take(3) {

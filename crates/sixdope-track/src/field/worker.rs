@@ -23,6 +23,9 @@ pub struct WorkerConfig {
     pub min_keyframes: usize,
     /// Rounds start only on [`FieldWorker::run_round_now`] (synchronous mode).
     pub manual: bool,
+    /// Threads of the field's own rayon pool (0: share the global pool), so that the field
+    /// leaves cores to the tracker.
+    pub threads: usize,
 }
 
 impl Default for WorkerConfig {
@@ -32,6 +35,7 @@ impl Default for WorkerConfig {
             round_every: Duration::from_secs(8),
             min_keyframes: 3,
             manual: false,
+            threads: 1,
         }
     }
 }
@@ -85,7 +89,22 @@ impl FieldWorker {
         let shared = Arc::clone(&latest);
         let handle = std::thread::Builder::new()
             .name("sixdope-field".into())
-            .spawn(move || worker_loop(ObjectField::new(config), worker, rx, etx, shared))
+            .spawn(move || {
+                let field = ObjectField::new(config);
+                let pool = (worker.threads > 0)
+                    .then(|| {
+                        rayon::ThreadPoolBuilder::new()
+                            .num_threads(worker.threads)
+                            .thread_name(|i| format!("sixdope-field-{i}"))
+                            .build()
+                            .ok()
+                    })
+                    .flatten();
+                match pool {
+                    Some(p) => p.install(|| worker_loop(field, worker, rx, etx, shared)),
+                    None => worker_loop(field, worker, rx, etx, shared),
+                }
+            })
             .ok();
         Self {
             tx,
