@@ -9,6 +9,7 @@
 //! `T_cam_obj` ([`sixdope_geom::ObjectInCamera`]).
 
 pub mod features;
+pub mod field;
 pub mod keyframes;
 pub mod observation;
 pub mod posegraph;
