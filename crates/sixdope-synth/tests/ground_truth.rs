@@ -62,6 +62,7 @@ fn plane_depth_is_analytic() {
             n_hit += 1;
         }
     }
+    println!("plane: {n_hit} pixels, max depth error {max_err:.3e} m");
     assert!(n_hit > 200_000, "{n_hit}");
     assert!(max_err < 0.5e-3, "max depth error {max_err} m");
     assert!(
@@ -174,6 +175,7 @@ fn box_masks_match_analytic_silhouettes() {
             .collect();
         let analytic = hull_mask(&c, &corners);
         let iou = f.mask.iou(&analytic);
+        println!("box frame {i}: silhouette IoU {iou:.5}");
         assert!(iou > 0.99, "frame {i}: IoU {iou}");
         assert!(f.mask.count() > 5000, "frame {i}: {}", f.mask.count());
     }
@@ -217,6 +219,10 @@ fn gt_pose_projects_visible_vertices_into_the_mask() {
         .unwrap();
         for i in [0, 20, 45] {
             let (frac, vis) = visible_vertices_in_mask(&s, i);
+            println!(
+                "{m} frame {i}: {vis} visible vertices, {:.2} % in the mask",
+                100.0 * frac
+            );
             assert!(vis > 50, "{m} frame {i}: only {vis} visible vertices");
             assert!(frac > 0.99, "{m} frame {i}: {frac} of {vis} inside");
         }
@@ -297,6 +303,10 @@ fn motion_covers_the_view_sphere_and_speed_is_as_asked() {
     };
     let s = Synthesizer::new(&cfg).unwrap();
     let cov = s.view_coverage();
+    println!(
+        "400 frames at 3 deg/frame: view-sphere coverage (25 deg) {:.1} %",
+        100.0 * cov
+    );
     assert!(cov > 0.85, "coverage {cov}");
     for i in 1..400 {
         let (a, b) = (s.pose(i - 1).unwrap(), s.pose(i).unwrap());
