@@ -114,6 +114,9 @@ fn sphere_depth_and_silhouette_are_analytic() {
     }
     let mask = out.mask(1);
     let iou = mask.iou(&analytic);
+    println!(
+        "sphere: {checked} pixels checked, max depth error {max_err:.3e} m, silhouette IoU {iou:.5}"
+    );
     assert!(
         checked as f64 > 0.95 * analytic.count() as f64,
         "{checked} of {}",
