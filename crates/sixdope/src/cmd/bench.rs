@@ -145,11 +145,14 @@ fn resolve(base: &Path, s: &str) -> anyhow::Result<PathBuf> {
 }
 
 fn synth_config(e: &SynthEntry, base: &Path) -> anyhow::Result<sixdope_synth::SynthConfig> {
-    let mut c = sixdope_synth::SynthConfig::default();
-    c.model = if e.model.starts_with("builtin:") {
+    let model = if e.model.starts_with("builtin:") {
         e.model.parse().map_err(anyhow::Error::msg)?
     } else {
         sixdope_synth::ModelSpec::Path(resolve(base, &e.model)?)
+    };
+    let mut c = sixdope_synth::SynthConfig {
+        model,
+        ..Default::default()
     };
     if let Some(v) = e.frames {
         c.frames = v;
@@ -228,13 +231,13 @@ fn run_entry(e: &SuiteEntry, base: &Path, out_root: &Path, args: &Args) -> anyho
         add = Some(rep.add_auc);
         adds = Some(rep.adds_auc);
         let pred_mesh = out.join("mesh.ply");
-        if let (Some(gt_mesh), true) = (&gt_mesh, pred_mesh.is_file()) {
-            if let Some((_, gt0, pred0)) = sixdope_eval::reference_frame(&run.gt, &run.poses) {
-                let pm = sixdope_io::mesh::read_mesh(&pred_mesh)?;
-                chamfer = Some(sixdope_eval::chamfer_cm(
-                    gt_mesh, &pm, &gt0, &pred0, false, 100_000, 0,
-                )?);
-            }
+        if let (Some(gt_mesh), true) = (&gt_mesh, pred_mesh.is_file())
+            && let Some((_, gt0, pred0)) = sixdope_eval::reference_frame(&run.gt, &run.poses)
+        {
+            let pm = sixdope_io::mesh::read_mesh(&pred_mesh)?;
+            chamfer = Some(sixdope_eval::chamfer_cm(
+                gt_mesh, &pm, &gt0, &pred0, false, 100_000, 0,
+            )?);
         }
     }
     Ok(Row {

@@ -18,10 +18,11 @@ fn line(img: &mut Image<[u8; 3]>, a: [f64; 2], b: [f64; 2], color: [u8; 3]) {
         let y = a[1] + (b[1] - a[1]) * t;
         for (dx, dy) in [(0i64, 0i64), (1, 0), (0, 1), (1, 1)] {
             let (px, py) = (x.round() as i64 + dx, y.round() as i64 + dy);
-            if px >= 0 && py >= 0 {
-                if let Some(p) = img.get_mut(px as usize, py as usize) {
-                    *p = color;
-                }
+            if px >= 0
+                && py >= 0
+                && let Some(p) = img.get_mut(px as usize, py as usize)
+            {
+                *p = color;
             }
         }
     }

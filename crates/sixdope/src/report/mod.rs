@@ -196,7 +196,7 @@ pub fn write_report(inputs: &ReportInputs<'_>) -> anyhow::Result<PathBuf> {
     let comp = |f: &dyn Fn(&ObjectInCamera) -> f64| -> Vec<(f64, f64)> {
         ordered
             .iter()
-            .map(|(i, _, p)| (*i as f64, p.map(|p| f(p)).unwrap_or(f64::NAN)))
+            .map(|(i, _, p)| (*i as f64, p.map(f).unwrap_or(f64::NAN)))
             .collect()
     };
     let colors = ["#d62728", "#2ca02c", "#1f77b4"];
