@@ -90,6 +90,9 @@ pub struct FieldConfig {
     /// Pose-only steps that register a newly selected view against the splats so far (on the
     /// pixels they cover) before the model grows from it.
     pub register_iterations: usize,
+    /// Splat-only steps over the registered views after each registration (the model settles
+    /// before the next view is registered against it).
+    pub settle_iterations: usize,
     /// Splat learning rates (means in metres per step).
     pub lr: sixdope_splat::LearningRates,
     /// Pose learning rate of the translation part, metres per step (0 freezes the poses).
@@ -145,6 +148,7 @@ impl Default for FieldConfig {
             iterations: 150,
             refine_iterations: 20,
             register_iterations: 30,
+            settle_iterations: 0,
             lr: sixdope_splat::LearningRates {
                 means: 1e-4,
                 quats: 2e-3,

@@ -242,6 +242,18 @@ pub(crate) fn run_round(field: &mut ObjectField) -> Result<RoundReport, FieldErr
             model.extend(&add);
         }
         known.push(v);
+        // Let the splats settle on the registered views before the next one is registered
+        // against them.
+        if cfg.settle_iterations > 0 {
+            let mut opt = SplatAdam::new(model.len(), cfg.lr, AdamConfig::default());
+            for s in 0..cfg.settle_iterations {
+                let i = known[s % known.len()];
+                let ev = evaluate(&model, &field.keyframes[i], &base[i], &cfg.loss, true)?;
+                let g = ev.backward(&model)?;
+                opt.step(&mut model, &g.splats).map_err(diverged)?;
+            }
+            model.validate().map_err(diverged)?;
+        }
     }
     let selected: Vec<usize> = selected
         .iter()
