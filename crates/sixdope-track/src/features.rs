@@ -6,7 +6,6 @@
 
 use kornia_imgproc::features::{
     DESCR_LEN, FirstOctave, SiftConfig, SiftWorkspace, sift_detect_and_compute,
-    sift_match_descriptors,
 };
 use sixdope_geom::{Image, PinholeCamera, Vec3, cloud::valid_depth};
 
@@ -43,7 +42,7 @@ impl Default for FeatureConfig {
             contrast_threshold: 0.02,
             max_depth_spread: 0.015,
             normal_step: 3,
-            upsample_below: 240,
+            upsample_below: 160,
             max_octaves: 4,
             fast_blur: true,
         }
@@ -165,7 +164,7 @@ pub fn normal_at(
     }
     let n = (r - l).cross(&(d - u));
     let len = n.norm();
-    if !(len > 0.0) {
+    if len.is_nan() || len <= 0.0 {
         return None;
     }
     let n = n / len;
@@ -266,7 +265,7 @@ impl FeatureExtractor {
                     }
                 }
             }
-            if !(hi - lo <= cfg.max_depth_spread) {
+            if (hi - lo).is_nan() || hi - lo > cfg.max_depth_spread {
                 continue;
             }
             let n = normal_at(depth, cam, xi, yi, cfg.normal_step).unwrap_or_else(Vec3::zeros);
@@ -282,60 +281,42 @@ impl FeatureExtractor {
     }
 }
 
-/// Mutual-nearest-neighbour matches passing Lowe's ratio test (`ratio`, e.g. 0.8) between two
-/// feature sets, as `(index in a, index in b)`.
-pub fn match_features(a: &Features, b: &Features, ratio: f32) -> Vec<(usize, usize)> {
-    if a.is_empty() || b.is_empty() {
-        return Vec::new();
+/// Squared L2 distance of two SIFT descriptors (8 independent accumulators, so the compiler
+/// vectorizes it).
+fn l2_sq(x: &[f32], y: &[f32]) -> f32 {
+    let mut acc = [0f32; 8];
+    for (cx, cy) in x.chunks_exact(8).zip(y.chunks_exact(8)) {
+        for k in 0..8 {
+            let d = cx[k] - cy[k];
+            acc[k] += d * d;
+        }
     }
-    sift_match_descriptors(
-        &a.descriptors,
-        a.len(),
-        &b.descriptors,
-        b.len(),
-        ratio,
-        true,
-    )
-    .into_iter()
-    .filter_map(|[i, j]| (i >= 0 && j >= 0).then_some((i as usize, j as usize)))
-    .collect()
+    acc.iter().sum()
 }
 
-/// Guided matching: `b`'s features predicted at pixels `b_in_a` of `a`'s image (`None` when not
-/// predicted, e.g. behind the camera). A pair is a candidate only when the prediction lies within
-/// `radius` pixels of `a`'s keypoint; among candidates, mutual nearest neighbours passing the
-/// ratio test are kept. Much cheaper than [`match_features`] once a pose guess exists, and it
-/// cannot match repeated texture far from where it should be.
-pub fn match_guided(
+fn desc(f: &Features, i: usize) -> &[f32] {
+    &f.descriptors[i * DESCR_LEN..(i + 1) * DESCR_LEN]
+}
+
+/// Mutual nearest neighbours passing the ratio test among candidate pairs `(i, j)` for which
+/// `candidate(i, j)` holds; one distance evaluation per candidate pair serves both directions.
+#[allow(clippy::needless_range_loop)]
+fn mutual_matches(
     a: &Features,
     b: &Features,
-    b_in_a: &[Option<[f64; 2]>],
-    radius: f64,
     ratio: f32,
+    candidate: impl Fn(usize, usize) -> bool,
 ) -> Vec<(usize, usize)> {
     let (na, nb) = (a.len(), b.len());
-    if na == 0 || nb == 0 || b_in_a.len() != nb {
-        return Vec::new();
-    }
-    let r2 = radius * radius;
-    fn desc(f: &Features, i: usize) -> &[f32] {
-        &f.descriptors[i * DESCR_LEN..(i + 1) * DESCR_LEN]
-    }
-    let dist =
-        |x: &[f32], y: &[f32]| -> f32 { x.iter().zip(y).map(|(p, q)| (p - q) * (p - q)).sum() };
-    // Best and second-best distances per feature of `a` and of `b` among candidates.
     let mut best_a = vec![(usize::MAX, f32::MAX, f32::MAX); na];
     let mut best_b = vec![(usize::MAX, f32::MAX, f32::MAX); nb];
-    for (j, pj) in b_in_a.iter().enumerate() {
-        let Some([u, v]) = pj else {
-            continue;
-        };
-        for i in 0..na {
-            let [ua, va] = a.pixels[i];
-            if (ua - u) * (ua - u) + (va - v) * (va - v) > r2 {
+    for i in 0..na {
+        let da = desc(a, i);
+        for j in 0..nb {
+            if !candidate(i, j) {
                 continue;
             }
-            let d = dist(desc(a, i), desc(b, j));
+            let d = l2_sq(da, desc(b, j));
             let e = &mut best_a[i];
             if d < e.1 {
                 *e = (j, d, e.1);
@@ -362,6 +343,41 @@ pub fn match_guided(
         out.push((i, j));
     }
     out
+}
+
+/// Mutual-nearest-neighbour matches passing Lowe's ratio test (`ratio`, e.g. 0.8) between two
+/// feature sets, as `(index in a, index in b)`.
+pub fn match_features(a: &Features, b: &Features, ratio: f32) -> Vec<(usize, usize)> {
+    if a.is_empty() || b.is_empty() {
+        return Vec::new();
+    }
+    mutual_matches(a, b, ratio, |_, _| true)
+}
+
+/// Guided matching: `b`'s features predicted at pixels `b_in_a` of `a`'s image (`None` when not
+/// predicted, e.g. behind the camera). A pair is a candidate only when the prediction lies within
+/// `radius` pixels of `a`'s keypoint; among candidates, mutual nearest neighbours passing the
+/// ratio test are kept. Much cheaper than [`match_features`] once a pose guess exists, and it
+/// cannot match repeated texture far from where it should be.
+pub fn match_guided(
+    a: &Features,
+    b: &Features,
+    b_in_a: &[Option<[f64; 2]>],
+    radius: f64,
+    ratio: f32,
+) -> Vec<(usize, usize)> {
+    let (na, nb) = (a.len(), b.len());
+    if na == 0 || nb == 0 || b_in_a.len() != nb {
+        return Vec::new();
+    }
+    let r2 = radius * radius;
+    mutual_matches(a, b, ratio, |i, j| match b_in_a[j] {
+        Some([u, v]) => {
+            let [ua, va] = a.pixels[i];
+            (ua - u) * (ua - u) + (va - v) * (va - v) <= r2
+        }
+        None => false,
+    })
 }
 
 #[cfg(test)]
@@ -427,6 +443,26 @@ mod tests {
             assert!(n.z < -0.99 || n.norm() == 0.0);
         }
         let m = match_features(&f0, &f1, 0.8);
+        // The same pairs as kornia's brute-force matcher with cross check.
+        let k: Vec<(usize, usize)> = kornia_imgproc::features::sift_match_descriptors(
+            &f0.descriptors,
+            f0.len(),
+            &f1.descriptors,
+            f1.len(),
+            0.8,
+            true,
+        )
+        .into_iter()
+        .map(|[i, j]| (i as usize, j as usize))
+        .collect();
+        // (Summation order differs, so a borderline ratio test may flip: allow 5%.)
+        let common = m.iter().filter(|p| k.contains(p)).count();
+        assert!(
+            common * 20 >= m.len().max(k.len()) * 19,
+            "{common} of {} / {}",
+            m.len(),
+            k.len()
+        );
         assert!(m.len() > 15, "matches {}", m.len());
         // Most matches agree with the true in-plane rotation about the principal point.
         let (c, s) = (angle.cos(), angle.sin());

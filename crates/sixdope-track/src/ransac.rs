@@ -17,7 +17,7 @@ pub fn kabsch(src: &[Vec3], dst: &[Vec3], weights: Option<&[f64]>) -> Option<Se3
     }
     let w = |i: usize| weights.map_or(1.0, |w| w[i]);
     let wsum: f64 = (0..n).map(w).sum();
-    if !(wsum > 1e-12) {
+    if wsum.is_nan() || wsum <= 1e-12 {
         return None;
     }
     let cs = (0..n).map(|i| src[i] * w(i)).sum::<Vec3>() / wsum;

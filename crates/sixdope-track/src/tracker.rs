@@ -150,6 +150,9 @@ pub struct TrackResult {
     pub reason: Option<String>,
 }
 
+/// Feature matches between two keyframes: `(id_a, id_b, (point in a, point in b) pairs)`.
+type KeyframeEdge = (usize, usize, Vec<(Vec3, Vec3)>);
+
 /// The online tracker.
 pub struct Tracker {
     cfg: TrackerConfig,
@@ -161,7 +164,7 @@ pub struct Tracker {
     last_good: Option<Se3>,
     lost: bool,
     /// Keyframe-keyframe feature matches found when keyframes were added: `(id_a, id_b, pairs)`.
-    kf_edges: Vec<(usize, usize, Vec<(Vec3, Vec3)>)>,
+    kf_edges: Vec<KeyframeEdge>,
 }
 
 impl Tracker {

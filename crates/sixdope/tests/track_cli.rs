@@ -3,6 +3,8 @@
 //! image and an unreadable frame mid-sequence must each give a lost/skipped frame with a warning
 //! while tracking goes on and every pose already written stays.
 
+#![allow(clippy::unwrap_used)] // test helpers: a failure should panic with its message
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
