@@ -217,7 +217,9 @@ pub struct RoundReport {
     pub round: usize,
     /// Ids of the keyframes trained on (after selection).
     pub selected: Vec<usize>,
-    /// Ids flagged as outliers (loss beyond median + k MAD) at least once in the round.
+    /// Ids flagged as outliers (loss beyond median + k MAD): rejected at registration, excluded
+    /// at their last evaluation in the joint phase, or beyond the threshold after refinement.
+    /// Those rejected at registration or after refinement keep their previous pose.
     pub flagged: Vec<usize>,
     /// Refined `T_cam_obj` of every keyframe (id, pose).
     pub poses: Vec<(usize, Se3)>,
