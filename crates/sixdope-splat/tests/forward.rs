@@ -15,6 +15,7 @@ fn forward_matches_brute_force_on_random_scenes() {
         let b = common::brute_force(&model, &cam);
         let (d, at) = common::max_diff(&r.output, &b);
         assert!(d < 1e-5, "seed {seed}: max difference {d:e} ({at})");
+        println!("seed {seed}: max |tiled - brute force| = {d:.2e} ({at})");
         // Non-trivial: a good part of the image is covered, and culled splats exist.
         let covered = r
             .output
@@ -69,6 +70,7 @@ fn forward_with_roi_matches_brute_force() {
         let b = common::brute_force(&model, &c);
         let (d, at) = common::max_diff(&r.output, &b);
         assert!(d < 1e-5, "{roi:?}: max difference {d:e} ({at})");
+        println!("ROI {roi:?}: max |tiled - brute force| = {d:.2e}");
     }
 }
 
