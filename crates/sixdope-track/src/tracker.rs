@@ -71,10 +71,10 @@ impl Default for TrackerConfig {
             keyframes: KeyframeConfig::default(),
             graph_keyframes: 4,
             match_ratio: 0.85,
-            min_points: 300,
+            min_points: 150,
             min_support: 0.3,
-            reloc_min_inliers: 15,
-            reloc_max_keyframes: 12,
+            reloc_min_inliers: 10,
+            reloc_max_keyframes: 80,
             feature_gate: 0.02,
             optimize_keyframes: false,
             keyframe_min_support: 0.6,
@@ -311,11 +311,18 @@ impl Tracker {
                 init = Some((p, n, None));
             }
         }
+        // Without a feature estimate, the dense alignment starts from the previous pose
+        // (texture-poor frames); after a loss, from the last good pose, and then the result must
+        // be better supported to count.
+        let mut min_support = self.cfg.min_support;
         let (init_pose, _, prev_edge) = match init {
             Some(x) => x,
-            None => match (&self.prev, was_lost) {
-                // Texture-poor frame: start the dense alignment from the previous pose.
-                (Some((_, p)), false) => (*p, 0, None),
+            None => match (&self.prev, was_lost, self.last_good) {
+                (Some((_, p)), false, _) => (*p, 0, None),
+                (_, true, Some(p)) => {
+                    min_support = self.cfg.keyframe_min_support;
+                    (p, 0, None)
+                }
                 _ => return self.lost(t0, "no keyframe matched".into()),
             },
         };
@@ -430,13 +437,10 @@ impl Tracker {
         let kf_poses: Vec<(usize, Se3)> =
             kf_nodes.iter().map(|&(n, k)| (k, nodes[n].pose)).collect();
         drop(nodes);
-        if !pose.is_finite() || support < self.cfg.min_support {
+        if !pose.is_finite() || support < min_support {
             return self.lost(
                 t0,
-                format!(
-                    "pose graph support {support:.2} below {:.2}",
-                    self.cfg.min_support
-                ),
+                format!("pose graph support {support:.2} below {min_support:.2}"),
             );
         }
         if self.cfg.optimize_keyframes {

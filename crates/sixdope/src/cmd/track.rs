@@ -358,39 +358,6 @@ pub fn evaluate(
     Ok((rep.add_auc, rep.adds_auc))
 }
 
-/// Temporary tuning overrides from `SIXDOPE_TUNE="key=value,..."`.
-fn tune(c: &mut TrackerConfig) {
-    let Ok(s) = std::env::var("SIXDOPE_TUNE") else {
-        return;
-    };
-    for kv in s.split(',') {
-        let mut it = kv.splitn(2, '=');
-        let (Some(k), Some(v)) = (it.next(), it.next()) else {
-            continue;
-        };
-        let f: f64 = v.parse().unwrap_or(0.0);
-        match k {
-            "prev" => c.prev_in_graph = f > 0.5,
-            "kfangle" => c.keyframes.min_view_angle = f.to_radians(),
-            "K" => c.graph_keyframes = f as usize,
-            "stride" => c.dense.stride = f as usize,
-            "target" => c.dense.target_points = f as usize,
-            "erode" => c.dense.erode = f as usize,
-            "samples" => c.dense.max_samples = f as usize,
-            "wfeat" => c.graph.weight_feature = f,
-            "hd" => c.graph.huber_dense = f,
-            "iters" => c.graph.iterations = f as usize,
-            "gate" => c.graph.dense_gate_end = f,
-            "up" => c.features.upsample_below = f as usize,
-            "ratio" => c.match_ratio = f as f32,
-            "radius" => c.guided_radius = f,
-            "maxf" => c.features.max_features = f as usize,
-            "side" => c.features.max_crop_side = f as usize,
-            _ => eprintln!("unknown tune key {k}"),
-        }
-    }
-}
-
 /// Runs `sixdope track`.
 pub fn run(args: Args) -> anyhow::Result<()> {
     let seq = open(&args)?;
@@ -405,11 +372,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         );
     }
     let indices: Vec<usize> = (args.start..end).step_by(args.stride.max(1)).collect();
-    let mut config = TrackerConfig {
+    let config = TrackerConfig {
         optimize_keyframes: args.optimize_keyframes,
         ..TrackerConfig::default()
     };
-    tune(&mut config);
     let opts = RunOptions {
         indices,
         config,
