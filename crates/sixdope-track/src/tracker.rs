@@ -628,6 +628,74 @@ mod tests {
     use super::*;
 
     #[test]
+    fn first_frame_defines_the_object_and_keyframe_api_checks_ids() {
+        let cam = PinholeCamera::new(300.0, 300.0, 80.0, 60.0, 160, 120).expect("valid");
+        let depth = Image::filled(160, 120, 0.5f32);
+        let rgb = Image::from_fn(160, 120, |x, y| {
+            let v = (128.0 + 100.0 * ((x as f64 * 0.3).sin() * (y as f64 * 0.2).cos())) as u8;
+            [v, v, v]
+        });
+        let mask = Image::from_fn(160, 120, |x, y| {
+            (40..120).contains(&x) && (30..90).contains(&y)
+        });
+        let mut t = Tracker::new(TrackerConfig::default());
+        fn frame<'a>(
+            rgb: &'a Image<[u8; 3]>,
+            depth: &'a Image<f32>,
+            mask: &'a Image<bool>,
+            cam: &'a PinholeCamera,
+        ) -> FrameInput<'a> {
+            FrameInput {
+                index: 0,
+                rgb,
+                depth,
+                mask: Some(mask),
+                camera: cam,
+            }
+        }
+        let r = t.process(&frame(&rgb, &depth, &mask, &cam));
+        assert_eq!(r.status, TrackStatus::Ok);
+        assert!(r.keyframe);
+        // Object origin: centre of the masked cloud, axes of the first camera.
+        let p = r.pose.se3();
+        assert!((p.rotation - sixdope_geom::Mat3::identity()).norm() < 1e-12);
+        let c = cam.unproject(79.5, 59.5, 0.5);
+        assert!(
+            (p.translation - c).norm() < 0.01,
+            "{:?} vs {c:?}",
+            p.translation
+        );
+        // An empty mask: lost, with the last good pose.
+        let empty = Image::filled(160, 120, false);
+        let lost = t.process(&FrameInput {
+            index: 1,
+            ..frame(&rgb, &depth, &empty, &cam)
+        });
+        assert_eq!(lost.status, TrackStatus::Lost);
+        assert_eq!(lost.pose, r.pose);
+        assert!(lost.reason.expect("reason").contains("empty mask"));
+        // The same view again re-localizes against keyframe 0.
+        let again = t.process(&FrameInput {
+            index: 2,
+            ..frame(&rgb, &depth, &mask, &cam)
+        });
+        assert_eq!(again.status, TrackStatus::Relocalized);
+        assert!((again.pose.se3().translation - p.translation).norm() < 2e-3);
+        // Keyframe API.
+        let moved = ObjectInCamera::from_se3(Se3::from_translation(Vec3::new(0.0, 0.0, 0.6)));
+        t.set_keyframe_pose(0, moved, true)
+            .expect("keyframe 0 exists");
+        assert!(t.keyframes()[0].fixed);
+        assert!((t.keyframes()[0].pose.translation.z + 0.6).abs() < 1e-12);
+        assert!(matches!(
+            t.set_keyframe_pose(7, moved, true),
+            Err(TrackError::UnknownKeyframe(7))
+        ));
+        let bad = ObjectInCamera::from_se3(Se3::from_translation(Vec3::new(f64::NAN, 0.0, 0.0)));
+        assert!(t.set_keyframe_pose(0, bad, false).is_err());
+    }
+
+    #[test]
     fn robust_centre_ignores_a_far_outlier() {
         let mut pts: Vec<Vec3> = (0..100)
             .map(|i| Vec3::new((i % 10) as f64 * 0.01, (i / 10) as f64 * 0.01, 0.5))

@@ -279,3 +279,53 @@ fn demo_runs_with_no_files() {
     assert_eq!(std::fs::read_dir(out.join("poses")).unwrap().count(), 20);
     assert!(out.join("summary.json").is_file() && out.join("gt_poses").is_dir());
 }
+
+/// Real data (skipped without `SIXDOPE_DATA`): the YCB-Video clip 0001, cracker box, 20 frames.
+#[test]
+fn ycbv_0001_cracker_box_is_tracked_accurately() {
+    let Ok(data) = std::env::var("SIXDOPE_DATA") else {
+        eprintln!("skipping: SIXDOPE_DATA is not set");
+        return;
+    };
+    let seq = Path::new(&data).join("ycbv/0001");
+    if !seq.is_dir() {
+        eprintln!("skipping: {} is missing", seq.display());
+        return;
+    }
+    let tmp = tempfile::tempdir().unwrap();
+    let r = track(&seq, tmp.path(), &["--object", "003_cracker_box"]);
+    assert!(r.ok, "{}\n{}", r.stdout, r.stderr);
+    assert!(adds_auc(&r.stdout) >= 95.0, "{}", r.stdout);
+}
+
+/// The headline real-data run (about a minute on an idle 2-core machine): mustard0 with its
+/// rendered masks against FoundationPose's poses. Run with `--ignored`.
+#[test]
+#[ignore]
+fn mustard0_meets_the_accuracy_targets() {
+    let Ok(data) = std::env::var("SIXDOPE_DATA") else {
+        eprintln!("skipping: SIXDOPE_DATA is not set");
+        return;
+    };
+    let d = Path::new(&data);
+    let tmp = tempfile::tempdir().unwrap();
+    let model = d.join("models/006_mustard_bottle/points.xyz");
+    let r = track(
+        &d.join("mustard0"),
+        tmp.path(),
+        &[
+            "--poses",
+            "poses_foundationpose",
+            "--eval",
+            model.to_str().unwrap(),
+        ],
+    );
+    assert!(r.ok, "{}\n{}", r.stdout, r.stderr);
+    let add_line = r
+        .stdout
+        .lines()
+        .find(|l| l.starts_with("ADD-S AUC"))
+        .unwrap();
+    let add: f64 = add_line.split_whitespace().nth(5).unwrap().parse().unwrap();
+    assert!(adds_auc(&r.stdout) >= 95.0 && add >= 90.0, "{}", r.stdout);
+}
