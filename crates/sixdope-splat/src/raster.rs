@@ -10,6 +10,7 @@
 //! no per-pixel lists are stored.
 
 use rayon::prelude::*;
+use wide::f64x4;
 
 use crate::project::{ProjGrad, Projected};
 use crate::{MAX_ALPHA, MIN_ALPHA, MIN_TRANSMITTANCE, TILE};
@@ -191,18 +192,17 @@ fn row(s: &Projected, y: usize) -> Row {
     }
 }
 
+/// `e^{-3/16}`, the centre of the polynomial in [`exp_neg`].
+const EXP_C: f64 = 0.829_029_118_180_400_4;
+
 /// `exp(x)` for `x` in `[-6, 0]` (the range of the 2DGS kernel above the 1/255 cut-off):
-/// `2^n exp(r)` with `n = round(x / ln 2)`, `|r| <= ln 2 / 2`, and `exp(r)` by its degree-10
-/// Taylor polynomial evaluated with Estrin's scheme (short dependency chains); relative error
-/// below 1e-12. Inlined and branch-free, it is cheaper than the libm call in the per-pixel loop.
+/// `exp(x / 16)^16`, with `exp(y) = e^{-3/16} exp(r)`, `r = y + 3/16`, `|r| <= 3/16`, by its
+/// degree-10 Taylor polynomial (Estrin's scheme); relative error below 1e-12. It uses only
+/// multiplications and additions, so the scalar version and the 4-lane [`exp_neg4`] give
+/// bit-identical results (the forward and backward passes must agree on every cut-off).
 #[inline(always)]
 fn exp_neg(x: f64) -> f64 {
-    const LN2_HI: f64 = 0.693_147_180_369_123_8;
-    const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
-    // Truncation of a negative value rounds up: n = ceil(x / ln2 - 0.5), i.e. round-to-nearest.
-    let n = (x * std::f64::consts::LOG2_E - 0.5) as i64;
-    let nf = n as f64;
-    let r = (x - nf * LN2_HI) - nf * LN2_LO;
+    let r = x * 0.0625 + 0.1875;
     let r2 = r * r;
     let r4 = r2 * r2;
     let r8 = r4 * r4;
@@ -211,11 +211,33 @@ fn exp_neg(x: f64) -> f64 {
     let q2 = 1.0 / 24.0 + r * (1.0 / 120.0);
     let q3 = 1.0 / 720.0 + r * (1.0 / 5040.0);
     let q4 = 1.0 / 40320.0 + r * (1.0 / 362_880.0);
-    let q5 = 1.0 / 3_628_800.0;
-    let p = (q0 + q1 * r2) + (q2 + q3 * r2) * r4 + (q4 + q5 * r2) * r8;
-    // 2^n for n in [-1022, 0] from its bits.
-    let scale = f64::from_bits(((n.max(-1022) + 1023) as u64) << 52);
-    p * scale
+    let q5 = 1.0 / 3_628_800.0 + r * (1.0 / 39_916_800.0);
+    let p = ((q0 + q1 * r2) + (q2 + q3 * r2) * r4 + (q4 + q5 * r2) * r8) * EXP_C;
+    let p2 = p * p;
+    let p4 = p2 * p2;
+    let p8 = p4 * p4;
+    p8 * p8
+}
+
+/// [`exp_neg`] on four lanes, with the same operations in the same order.
+#[inline(always)]
+fn exp_neg4(x: f64x4) -> f64x4 {
+    let c = f64x4::splat;
+    let r = x * c(0.0625) + c(0.1875);
+    let r2 = r * r;
+    let r4 = r2 * r2;
+    let r8 = r4 * r4;
+    let q0 = c(1.0) + r;
+    let q1 = c(0.5) + r * c(1.0 / 6.0);
+    let q2 = c(1.0 / 24.0) + r * c(1.0 / 120.0);
+    let q3 = c(1.0 / 720.0) + r * c(1.0 / 5040.0);
+    let q4 = c(1.0 / 40320.0) + r * c(1.0 / 362_880.0);
+    let q5 = c(1.0 / 3_628_800.0) + r * c(1.0 / 39_916_800.0);
+    let p = ((q0 + q1 * r2) + (q2 + q3 * r2) * r4 + (q4 + q5 * r2) * r8) * c(EXP_C);
+    let p2 = p * p;
+    let p4 = p2 * p2;
+    let p8 = p4 * p4;
+    p8 * p8
 }
 
 /// Evaluates splat `s` at the pixel of column `x` on row `r`; `None` when it does not
@@ -305,17 +327,50 @@ pub(crate) fn forward(proj: &[Projected], tiles: &Tiles) -> Vec<Vec<PixelOut>> {
         .collect()
 }
 
-/// Running state of one pixel in the forward pass.
-#[derive(Clone, Copy)]
-struct FwdState {
-    t: f64,
-    acc_w: f64,
-    acc_wz: f64,
-    done: bool,
+/// Row stride of the per-tile structure-of-arrays buffers: a tile row plus room for a
+/// 4-lane chunk that starts at its last pixel.
+const STRIDE: usize = TILE + 4;
+
+#[inline(always)]
+fn ld(a: &[f64], i: usize) -> f64x4 {
+    let c: [f64; 4] = a[i..i + 4]
+        .try_into()
+        .expect("a slice of length 4 converts to [f64; 4]");
+    f64x4::new(c)
 }
 
-/// Splat-major loop over one tile: splats in depth order, each over the pixels of its box, so a
-/// pixel sees its splats in the same order as a per-pixel loop would.
+#[inline(always)]
+fn st(a: &mut [f64], i: usize, v: f64x4) {
+    a[i..i + 4].copy_from_slice(&v.to_array());
+}
+
+#[inline(always)]
+fn add(a: &mut [f64], i: usize, v: f64x4) {
+    let x = ld(a, i) + v;
+    st(a, i, x);
+}
+
+/// Per-pixel forward state and outputs of one tile, one array per quantity, rows `STRIDE` apart.
+struct FwdSoa {
+    t: Vec<f64>,
+    acc_w: Vec<f64>,
+    acc_wz: Vec<f64>,
+    /// 1 once the pixel has stopped compositing, else 0.
+    done: Vec<f64>,
+    color: [Vec<f64>; 3],
+    normal: [Vec<f64>; 3],
+    depth: Vec<f64>,
+    dist: Vec<f64>,
+    median: Vec<f64>,
+    /// Tile-list position of the median splat, -1 if none.
+    median_j: Vec<f64>,
+    count: Vec<u32>,
+}
+
+/// Splat-major loop over one tile: splats in depth order, each over the pixels of its box (four
+/// pixels of a row at a time), so a pixel sees its splats in the same order as a per-pixel loop
+/// would. The lane math is the scalar [`hit`] operation for operation, so the backward pass
+/// (which uses [`hit`]) makes the same decisions.
 fn forward_tile(
     proj: &[Projected],
     list: &[u32],
@@ -325,25 +380,25 @@ fn forward_tile(
     y1: usize,
 ) -> Vec<PixelOut> {
     let tw = x1 - x0;
-    let n = tw * (y1 - y0);
-    let mut out = vec![
-        PixelOut {
-            median_idx: u32::MAX,
-            count: list.len() as u32,
-            ..Default::default()
-        };
-        n
-    ];
-    let mut st = vec![
-        FwdState {
-            t: 1.0,
-            acc_w: 0.0,
-            acc_wz: 0.0,
-            done: false,
-        };
-        n
-    ];
-    let mut remaining = n;
+    let th = y1 - y0;
+    let len = STRIDE * th;
+    let z = || vec![0.0f64; len];
+    let mut b = FwdSoa {
+        t: vec![1.0; len],
+        acc_w: z(),
+        acc_wz: z(),
+        done: z(),
+        color: [z(), z(), z()],
+        normal: [z(), z(), z()],
+        depth: z(),
+        dist: z(),
+        median: z(),
+        median_j: vec![-1.0; len],
+        count: vec![list.len() as u32; len],
+    };
+    let c = f64x4::splat;
+    let lane = f64x4::new([0.0, 1.0, 2.0, 3.0]);
+    let mut remaining = tw * th;
     for (j, &e) in list.iter().enumerate() {
         if remaining == 0 {
             break;
@@ -352,46 +407,103 @@ fn forward_tile(
         let Some((xa, xb, ya, yb)) = clip(s, x0, y0, x1, y1) else {
             continue;
         };
+        let jf = c(j as f64);
+        let (mx, m_cut, opacity) = (c(s.mean2d[0]), c(s.m_cut), c(s.opacity));
+        let (m6, m7, m8) = (c(s.m[6]), c(s.m[7]), c(s.m[8]));
+        let col = s.color.map(c);
+        let nrm = s.normal.map(c);
         for y in ya..=yb {
             let Some((xl, xh)) = row_span(s, y, xa, xb) else {
                 continue;
             };
             let r = row(s, y);
-            let base = (y - y0) * tw;
-            for x in xl..=xh {
-                let p = base + x - x0;
-                let ps = &mut st[p];
-                if ps.done {
+            let (a0, a1, a2) = (c(r.a[0]), c(r.a[1]), c(r.a[2]));
+            let (b0, b1, b2) = (c(r.b[0]), c(r.b[1]), c(r.b[2]));
+            let dy2 = c(r.dy2);
+            let hi = c(xh as f64 + 0.5);
+            let base = (y - y0) * STRIDE;
+            let mut x = xl;
+            while x <= xh {
+                let i = base + x - x0;
+                x += 4;
+                let px = c((x - 4) as f64 + 0.5) + lane;
+                let live = px.simd_le(hi) & ld(&b.done, i).simd_eq(c(0.0));
+                if !live.any() {
                     continue;
                 }
-                let Some(h) = hit(s, &r, x) else { continue };
-                let next_t = ps.t * (1.0 - h.alpha);
-                let o = &mut out[p];
-                if next_t < MIN_TRANSMITTANCE {
-                    ps.done = true;
-                    remaining -= 1;
-                    o.count = j as u32;
+                let dx = mx - px;
+                let d2 = c(2.0) * (dx * dx + dy2);
+                let cz = px * a2 - b2;
+                let inv = c(1.0) / cz;
+                let u = (px * a0 - b0) * inv;
+                let v = (px * a1 - b1) * inv;
+                let g3 = u * u + v * v;
+                let mm = g3.simd_le(d2).bitselect(g3, d2);
+                let ok = live & mm.simd_le(m_cut) & cz.simd_ne(c(0.0));
+                if !ok.any() {
                     continue;
                 }
-                let w = h.alpha * ps.t;
+                let gauss = exp_neg4(c(-0.5) * mm.fast_min(m_cut));
+                let alpha = (opacity * gauss).fast_min(c(MAX_ALPHA));
+                let ok = ok & alpha.simd_ge(c(MIN_ALPHA));
+                if !ok.any() {
+                    continue;
+                }
+                let t = ld(&b.t, i);
+                let next_t = t * (c(1.0) - alpha);
+                let comp = ok & next_t.simd_ge(c(MIN_TRANSMITTANCE));
+                let sat = ok & next_t.simd_lt(c(MIN_TRANSMITTANCE));
+                let sat_bits = sat.to_bitmask();
+                if sat_bits != 0 {
+                    for k in 0..4 {
+                        if sat_bits & (1 << k) != 0 {
+                            b.done[i + k] = 1.0;
+                            b.count[i + k] = j as u32;
+                            remaining -= 1;
+                        }
+                    }
+                }
+                if !comp.any() {
+                    continue;
+                }
+                let zero = c(0.0);
+                let w = comp.bitselect(alpha * t, zero);
+                let hz = comp.bitselect(m6 * u + m7 * v + m8, zero);
                 for k in 0..3 {
-                    o.color[k] += w * s.color[k];
-                    o.normal[k] += w * s.normal[k];
+                    add(&mut b.color[k], i, w * col[k]);
+                    add(&mut b.normal[k], i, w * nrm[k]);
                 }
-                o.depth += w * h.z;
-                o.dist += 2.0 * w * (h.z * ps.acc_w - ps.acc_wz);
-                ps.acc_w += w;
-                ps.acc_wz += w * h.z;
-                if ps.t > 0.5 {
-                    o.median = h.z;
-                    o.median_idx = j as u32;
-                }
-                ps.t = next_t;
+                add(&mut b.depth, i, w * hz);
+                let acc_w = ld(&b.acc_w, i);
+                let acc_wz = ld(&b.acc_wz, i);
+                add(&mut b.dist, i, c(2.0) * w * (hz * acc_w - acc_wz));
+                st(&mut b.acc_w, i, acc_w + w);
+                st(&mut b.acc_wz, i, acc_wz + w * hz);
+                let med = comp & t.simd_gt(c(0.5));
+                let old = ld(&b.median, i);
+                st(&mut b.median, i, med.bitselect(hz, old));
+                let old = ld(&b.median_j, i);
+                st(&mut b.median_j, i, med.bitselect(jf, old));
+                st(&mut b.t, i, comp.bitselect(next_t, t));
             }
         }
     }
-    for (o, ps) in out.iter_mut().zip(&st) {
-        o.alpha = 1.0 - ps.t;
+    let mut out = Vec::with_capacity(tw * th);
+    for yy in 0..th {
+        for xx in 0..tw {
+            let i = yy * STRIDE + xx;
+            let mj = b.median_j[i];
+            out.push(PixelOut {
+                color: [b.color[0][i], b.color[1][i], b.color[2][i]],
+                alpha: 1.0 - b.t[i],
+                depth: b.depth[i],
+                normal: [b.normal[0][i], b.normal[1][i], b.normal[2][i]],
+                median: b.median[i],
+                dist: b.dist[i],
+                count: b.count[i],
+                median_idx: if mj < 0.0 { u32::MAX } else { mj as u32 },
+            });
+        }
     }
     out
 }
