@@ -29,6 +29,8 @@ pub struct FeatureConfig {
     pub upsample_below: usize,
     /// Most SIFT octaves (object crops are small; coarse octaves find little).
     pub max_octaves: usize,
+    /// SIFT layers searched per octave (OpenCV: 3; fewer blurs per octave when lower).
+    pub octave_layers: usize,
     /// Use `kornia-imgproc`'s faster approximate Gaussian blur in the SIFT pyramid.
     pub fast_blur: bool,
 }
@@ -44,6 +46,7 @@ impl Default for FeatureConfig {
             normal_step: 3,
             upsample_below: 160,
             max_octaves: 4,
+            octave_layers: 3,
             fast_blur: true,
         }
     }
@@ -216,6 +219,7 @@ impl FeatureExtractor {
         let sift = SiftConfig {
             n_features: cfg.max_features,
             contrast_threshold: cfg.contrast_threshold,
+            n_octave_layers: cfg.octave_layers.max(1),
             ..SiftConfig::default()
         };
         let Ok(feats) = sift_detect_and_compute(
