@@ -8,7 +8,9 @@ SDK of the same version (0.36) and holds what the logger promises.
 
 Prints the store summary (one line per chunk), checks every expected (entity, component) column,
 the frame timeline of the images, decodes one colour/depth frame and compares the measured depth
-with the logged object pose. Exits non-zero on the first failed check.
+with the logged object pose. Works on any recording of the logger (a tracking run's too): it needs
+at least one keyframe and one point set, whatever their names. Exits non-zero on the first failed
+check.
 """
 
 from __future__ import annotations
@@ -29,13 +31,10 @@ EXPECTED = [
     ("/world/camera/depth", "DepthImage:buffer"),
     ("/world/camera/depth", "DepthImage:format"),
     ("/world/camera/depth", "DepthImage:meter"),
-    ("/world/camera/mask", "SegmentationImage:buffer"),
     ("/world/camera/mask", "AnnotationContext:context"),
     ("/world/object", "Transform3D:translation"),
     ("/world/object", "Transform3D:quaternion"),
     ("/world/object", "TransformAxes3D:axis_length"),
-    ("/world/object/points/model", "Points3D:positions"),
-    ("/world/object/points/model", "Points3D:colors"),
     ("/render/rgb", "Image:buffer"),
     ("/timing/ms", "Scalars:scalars"),
     ("/status", "TextLog:text"),
@@ -92,6 +91,9 @@ def main() -> None:
     kfs = sorted(e for e in schema.entity_paths() if e.startswith("/world/object/keyframes/"))
     if not kfs or any(schema.column_for(e, "Pinhole:image_from_camera") is None for e in kfs):
         fail("no keyframe pinholes under /world/object/keyframes")
+    psets = sorted(e for e in schema.entity_paths() if e.startswith("/world/object/points/"))
+    if not psets or any(schema.column_for(e, "Points3D:positions") is None for e in psets):
+        fail("no Points3D under /world/object/points")
     print(f"all {len(EXPECTED)} expected columns present; keyframes: {[k.rsplit('/', 1)[1] for k in kfs]}")
 
     chunks = list(reader.stream())
@@ -119,9 +121,13 @@ def main() -> None:
     if len(dbuf) != w * h * 4:
         fail(f"depth buffer {len(dbuf)} B for {w}x{h} f32")
     depth = struct.unpack(f"<{w * h}f", bytes(dbuf))
-    mbuf, _ = first_value(chunks, "/world/camera/mask", "SegmentationImage:buffer")
-    if len(mbuf) != w * h:
-        fail(f"mask buffer {len(mbuf)} B for {w}x{h} u8")
+    if schema.column_for("/world/camera/mask", "SegmentationImage:buffer") is not None:
+        mbuf, _ = first_value(chunks, "/world/camera/mask", "SegmentationImage:buffer")
+        if len(mbuf) != w * h:
+            fail(f"mask buffer {len(mbuf)} B for {w}x{h} u8")
+    else:
+        print("no masks logged: using the whole depth image")
+        mbuf = [1] * (w * h)
     on = [depth[i] for i in range(w * h) if mbuf[i] == 1 and depth[i] > 0]
     if not on:
         fail("no valid depth inside the mask")
@@ -138,16 +144,18 @@ def main() -> None:
         fail("quaternion not unit")
     if abs(med - t[2]) > 0.25:
         fail("masked depth far from the object's logged depth")
-    npts = sum(
-        len(rb.column("Points3D:positions")[i].as_py())
-        for ch in chunks
-        if ch.entity_path == "/world/object/points/model"
-        for rb in [ch.to_record_batch()]
-        for i in range(rb.num_rows)
-    )
-    print(f"/world/object/points/model: {npts} points")
-    if npts == 0:
-        fail("no model points")
+    for e in psets:
+        npts = sum(
+            len(rb.column("Points3D:positions")[i].as_py() or [])
+            for ch in chunks
+            if ch.entity_path == e
+            for rb in [ch.to_record_batch()]
+            if "Points3D:positions" in rb.schema.names
+            for i in range(rb.num_rows)
+        )
+        print(f"{e}: {npts} points over all frames")
+        if npts == 0:
+            fail(f"{e} holds no points")
     text, _ = first_value(chunks, "/status", "TextLog:text")
     ms, _ = first_value(chunks, "/timing/ms", "Scalars:scalars")
     print(f"status[0] = {text!r}, timing[0] = {ms} ms")
