@@ -97,7 +97,10 @@ fn tile_range(p: &Projected) -> (usize, usize, usize, usize) {
     )
 }
 
-/// Everything the per-pixel math derives from one splat at one pixel.
+/// Everything the per-pixel math derives from one splat at one pixel (scalar reference of the
+/// 4-lane kernels, used by the work counts).
+#[cfg(test)]
+#[allow(dead_code)]
 struct Hit {
     /// `1 / (h_u x h_v).z`.
     inv_cz: f64,
@@ -200,7 +203,7 @@ const EXP_C: f64 = 0.829_029_118_180_400_4;
 /// degree-10 Taylor polynomial (Estrin's scheme); relative error below 1e-12. It uses only
 /// multiplications and additions, so the scalar version and the 4-lane [`exp_neg4`] give
 /// bit-identical results (the forward and backward passes must agree on every cut-off).
-#[inline(always)]
+#[cfg(test)]
 fn exp_neg(x: f64) -> f64 {
     let r = x * 0.0625 + 0.1875;
     let r2 = r * r;
@@ -242,7 +245,7 @@ fn exp_neg4(x: f64x4) -> f64x4 {
 
 /// Evaluates splat `s` at the pixel of column `x` on row `r`; `None` when it does not
 /// contribute (ray parallel to the splat, or alpha below 1/255).
-#[inline(always)]
+#[cfg(test)]
 fn hit(s: &Projected, r: &Row, x: usize) -> Option<Hit> {
     let px = x as f64 + 0.5;
     let dx = s.mean2d[0] - px;
@@ -563,6 +566,17 @@ mod tests {
         }
         assert!(worst < 1e-12, "{worst:e}");
     }
+
+    #[test]
+    fn exp_neg4_matches_the_scalar_version_bit_for_bit() {
+        for i in 0..=15_000 {
+            let x = [0.0, 1.0, 2.0, 3.0].map(|k: f64| -6.0 * (4 * i) as f64 / 60_000.0 - 1e-4 * k);
+            let v = super::exp_neg4(wide::f64x4::new(x)).to_array();
+            for k in 0..4 {
+                assert_eq!(v[k].to_bits(), super::exp_neg(x[k]).to_bits(), "{}", x[k]);
+            }
+        }
+    }
 }
 
 /// Upstream gradient of one pixel.
@@ -592,26 +606,48 @@ where
         .collect()
 }
 
-/// Running state and constants of one pixel in the backward pass.
-#[derive(Clone, Copy)]
-struct BwdState {
-    out: PixelOut,
-    g: PixelGrad,
-    phi_total: f64,
-    t: f64,
-    phi_pre: f64,
-    acc_w: f64,
-    acc_wz: f64,
-    e_pre: f64,
-}
-
 #[inline(always)]
 fn dot3(a: &[f64; 3], b: &[f64; 3]) -> f64 {
     a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 }
 
-/// Splat-major backward over one tile, front to back like the forward pass: the suffix sums a
-/// compositing weight's gradient needs are the final outputs minus running prefix sums.
+#[inline(always)]
+fn cross4(a: &[f64x4; 3], b: &[f64x4; 3]) -> [f64x4; 3] {
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
+}
+
+/// Per-pixel constants (forward outputs, upstream gradients) and running state of the backward
+/// pass over one tile, one array per quantity, rows `STRIDE` apart.
+struct BwdSoa {
+    g_color: [Vec<f64>; 3],
+    g_alpha: Vec<f64>,
+    g_depth: Vec<f64>,
+    g_normal: [Vec<f64>; 3],
+    g_median: Vec<f64>,
+    g_dist: Vec<f64>,
+    alpha: Vec<f64>,
+    depth: Vec<f64>,
+    dist: Vec<f64>,
+    /// Number of list entries the pixel visited (0 in the padding).
+    count: Vec<f64>,
+    /// List position of the median splat, -1 if none.
+    median_j: Vec<f64>,
+    phi_total: Vec<f64>,
+    t: Vec<f64>,
+    phi_pre: Vec<f64>,
+    acc_w: Vec<f64>,
+    acc_wz: Vec<f64>,
+    e_pre: Vec<f64>,
+}
+
+/// Splat-major backward over one tile, front to back like the forward pass (four pixels of a
+/// row at a time): the suffix sums a compositing weight's gradient needs are the final outputs
+/// minus running prefix sums. Lanes that do not composite the splat are neutralised (zero
+/// weight and gradient), so the running state only changes where the forward pass composited.
 fn backward_tile<F>(
     proj: &[Projected],
     list: &[u32],
@@ -624,121 +660,214 @@ fn backward_tile<F>(
 where
     F: Fn(usize, usize) -> (PixelOut, PixelGrad),
 {
-    let tw = x1 - x0;
-    let mut st = Vec::with_capacity(tw * (y1 - y0));
+    let th = y1 - y0;
+    let len = STRIDE * th;
+    let z = || vec![0.0f64; len];
+    let mut b = BwdSoa {
+        g_color: [z(), z(), z()],
+        g_alpha: z(),
+        g_depth: z(),
+        g_normal: [z(), z(), z()],
+        g_median: z(),
+        g_dist: z(),
+        alpha: z(),
+        depth: z(),
+        dist: z(),
+        count: z(),
+        median_j: vec![-1.0; len],
+        phi_total: z(),
+        t: vec![1.0; len],
+        phi_pre: z(),
+        acc_w: z(),
+        acc_wz: z(),
+        e_pre: z(),
+    };
     let mut max_count = 0usize;
     for y in y0..y1 {
         for x in x0..x1 {
+            let i = (y - y0) * STRIDE + x - x0;
             let (out, g) = pix(x, y);
-            let phi_total = dot3(&g.color, &out.color)
+            b.phi_total[i] = dot3(&g.color, &out.color)
                 + g.alpha * out.alpha
                 + g.depth * out.depth
                 + dot3(&g.normal, &out.normal);
             max_count = max_count.max(out.count as usize);
-            st.push(BwdState {
-                out,
-                g,
-                phi_total,
-                t: 1.0,
-                phi_pre: 0.0,
-                acc_w: 0.0,
-                acc_wz: 0.0,
-                e_pre: 0.0,
-            });
+            for k in 0..3 {
+                b.g_color[k][i] = g.color[k];
+                b.g_normal[k][i] = g.normal[k];
+            }
+            b.g_alpha[i] = g.alpha;
+            b.g_depth[i] = g.depth;
+            b.g_median[i] = g.median;
+            b.g_dist[i] = g.dist;
+            b.alpha[i] = out.alpha;
+            b.depth[i] = out.depth;
+            b.dist[i] = out.dist;
+            b.count[i] = out.count as f64;
+            b.median_j[i] = if out.median_idx == u32::MAX {
+                -1.0
+            } else {
+                out.median_idx as f64
+            };
         }
     }
+    let c = f64x4::splat;
+    let zero = c(0.0);
+    let lane = f64x4::new([0.0, 1.0, 2.0, 3.0]);
     let mut grads = vec![ProjGrad::default(); list.len()];
     for (j, &e) in list[..max_count.min(list.len())].iter().enumerate() {
         let s = &proj[e as usize];
         let Some((xa, xb, ya, yb)) = clip(s, x0, y0, x1, y1) else {
             continue;
         };
-        let m = &s.m;
-        let mut acc = ProjGrad::default();
+        let m = s.m.map(c);
+        let jf = c(j as f64);
+        let (mx, my) = (c(s.mean2d[0]), c(s.mean2d[1]));
+        let (m_cut, opacity) = (c(s.m_cut), c(s.opacity));
+        let inv_z = c(1.0 / s.m[8]);
+        let col = s.color.map(c);
+        let nrm = s.normal.map(c);
+        let mut a_color = [zero; 3];
+        let mut a_normal = [zero; 3];
+        let mut a_opacity = zero;
+        let mut a_m = [zero; 9];
         for y in ya..=yb {
             let Some((xl, xh)) = row_span(s, y, xa, xb) else {
                 continue;
             };
             let r = row(s, y);
-            let py = r.py;
-            let base = (y - y0) * tw;
-            for x in xl..=xh {
-                let ps = &mut st[base + x - x0];
-                if j >= ps.out.count as usize {
+            let (a0, a1, a2) = (c(r.a[0]), c(r.a[1]), c(r.a[2]));
+            let (b0, b1, b2) = (c(r.b[0]), c(r.b[1]), c(r.b[2]));
+            let dy2 = c(r.dy2);
+            let py = c(r.py);
+            let hv = r.hv.map(c);
+            let hi = c(xh as f64 + 0.5);
+            let base = (y - y0) * STRIDE;
+            let mut x = xl;
+            while x <= xh {
+                let i = base + x - x0;
+                x += 4;
+                let px = c((x - 4) as f64 + 0.5) + lane;
+                let live = px.simd_le(hi) & jf.simd_lt(ld(&b.count, i));
+                if !live.any() {
                     continue;
                 }
-                let Some(h) = hit(s, &r, x) else { continue };
-                let px = x as f64 + 0.5;
-                let g = &ps.g;
-                let w = h.alpha * ps.t;
-                let one_m = 1.0 - h.alpha;
-                let inv_one_m = 1.0 / one_m;
-                let phi =
-                    dot3(&g.color, &s.color) + g.alpha + g.depth * h.z + dot3(&g.normal, &s.normal);
-                ps.phi_pre += w * phi;
-                let mut g_alpha = ps.t * phi - (ps.phi_total - ps.phi_pre) * inv_one_m;
-                let mut g_z = w * g.depth;
-                if g.dist != 0.0 {
-                    let a_after = ps.out.alpha - ps.acc_w - w;
-                    let d_after = ps.out.depth - ps.acc_wz - w * h.z;
-                    let e_m = 2.0 * (h.z * ps.acc_w - ps.acc_wz) + 2.0 * (d_after - h.z * a_after);
-                    ps.e_pre += e_m * w;
-                    g_alpha += g.dist * (e_m * ps.t - (2.0 * ps.out.dist - ps.e_pre) * inv_one_m);
-                    g_z += g.dist * 2.0 * w * (ps.acc_w - a_after);
+                // The per-pixel math of `hit`, operation for operation.
+                let dx = mx - px;
+                let d2 = c(2.0) * (dx * dx + dy2);
+                let cz = px * a2 - b2;
+                let inv = c(1.0) / cz;
+                let u = (px * a0 - b0) * inv;
+                let v = (px * a1 - b1) * inv;
+                let g3 = u * u + v * v;
+                let use_3d = g3.simd_le(d2);
+                let mm = use_3d.bitselect(g3, d2);
+                let ok = live & mm.simd_le(m_cut) & cz.simd_ne(zero);
+                if !ok.any() {
+                    continue;
                 }
-                if j as u32 == ps.out.median_idx {
-                    g_z += g.median;
+                let gauss = exp_neg4(c(-0.5) * mm.fast_min(m_cut));
+                let raw = opacity * gauss;
+                let alpha = raw.fast_min(c(MAX_ALPHA));
+                let ok = ok & alpha.simd_ge(c(MIN_ALPHA));
+                if !ok.any() {
+                    continue;
                 }
-                ps.acc_w += w;
-                ps.acc_wz += w * h.z;
-                ps.t *= one_m;
+                // Neutralise the lanes that do not composite this splat.
+                let inv = ok.bitselect(inv, zero);
+                let u = ok.bitselect(u, zero);
+                let v = ok.bitselect(v, zero);
+                let gauss = ok.bitselect(gauss, zero);
+                let raw = ok.bitselect(raw, zero);
+                let alpha = ok.bitselect(alpha, zero);
+                let hz = ok.bitselect(m[6] * u + m[7] * v + m[8], zero);
+
+                let gcol = [
+                    ld(&b.g_color[0], i),
+                    ld(&b.g_color[1], i),
+                    ld(&b.g_color[2], i),
+                ];
+                let gnrm = [
+                    ld(&b.g_normal[0], i),
+                    ld(&b.g_normal[1], i),
+                    ld(&b.g_normal[2], i),
+                ];
+                let g_depth = ld(&b.g_depth, i);
+                let g_dist = ld(&b.g_dist, i);
+                let t = ld(&b.t, i);
+                let acc_w = ld(&b.acc_w, i);
+                let acc_wz = ld(&b.acc_wz, i);
+                let w = alpha * t;
+                let one_m = c(1.0) - alpha;
+                let inv_one_m = c(1.0) / one_m;
+                let phi = (gcol[0] * col[0] + gcol[1] * col[1] + gcol[2] * col[2])
+                    + ld(&b.g_alpha, i)
+                    + g_depth * hz
+                    + (gnrm[0] * nrm[0] + gnrm[1] * nrm[1] + gnrm[2] * nrm[2]);
+                let phi_pre = ld(&b.phi_pre, i) + w * phi;
+                st(&mut b.phi_pre, i, phi_pre);
+                let mut g_alpha = t * phi - (ld(&b.phi_total, i) - phi_pre) * inv_one_m;
+                let mut g_z = w * g_depth;
+                let a_after = ld(&b.alpha, i) - acc_w - w;
+                let d_after = ld(&b.depth, i) - acc_wz - w * hz;
+                let e_m = c(2.0) * (hz * acc_w - acc_wz) + c(2.0) * (d_after - hz * a_after);
+                let e_pre = ld(&b.e_pre, i) + e_m * w;
+                st(&mut b.e_pre, i, e_pre);
+                g_alpha += g_dist * (e_m * t - (c(2.0) * ld(&b.dist, i) - e_pre) * inv_one_m);
+                g_z += g_dist * c(2.0) * w * (acc_w - a_after);
+                g_z += ld(&b.median_j, i)
+                    .simd_eq(jf)
+                    .bitselect(ld(&b.g_median, i), zero);
+                let g_alpha = ok.bitselect(g_alpha, zero);
+                let g_z = ok.bitselect(g_z, zero);
+                st(&mut b.acc_w, i, acc_w + w);
+                st(&mut b.acc_wz, i, acc_wz + w * hz);
+                st(&mut b.t, i, t * one_m);
 
                 for k in 0..3 {
-                    acc.color[k] += w * g.color[k];
-                    acc.normal[k] += w * g.normal[k];
+                    a_color[k] += w * gcol[k];
+                    a_normal[k] += w * gnrm[k];
                 }
                 // alpha = min(0.99, o G): no gradient through the cap.
-                let (g_o, g_m) = if h.raw_alpha <= MAX_ALPHA {
-                    (g_alpha * h.gauss, -0.5 * g_alpha * h.raw_alpha)
-                } else {
-                    (0.0, 0.0)
-                };
-                acc.opacity += g_o;
+                let cap = raw.simd_le(c(MAX_ALPHA));
+                let g_o = cap.bitselect(g_alpha * gauss, zero);
+                let g_m = cap.bitselect(c(-0.5) * g_alpha * raw, zero);
+                a_opacity += g_o;
                 // z = M20 u + M21 v + M22.
                 let mut g_u = g_z * m[6];
                 let mut g_v = g_z * m[7];
-                acc.m[6] += g_z * h.u;
-                acc.m[7] += g_z * h.v;
-                acc.m[8] += g_z;
-                if h.use_3d {
-                    g_u += g_m * 2.0 * h.u;
-                    g_v += g_m * 2.0 * h.v;
-                } else {
-                    // m = 2 |pi - p|^2, pi = (M02 / M22, M12 / M22).
-                    let gpx = g_m * 4.0 * (s.mean2d[0] - px);
-                    let gpy = g_m * 4.0 * (s.mean2d[1] - py);
-                    let inv_z = 1.0 / m[8];
-                    acc.m[2] += gpx * inv_z;
-                    acc.m[5] += gpy * inv_z;
-                    acc.m[8] -= (gpx * s.mean2d[0] + gpy * s.mean2d[1]) * inv_z;
-                }
+                a_m[6] += g_z * u;
+                a_m[7] += g_z * v;
+                a_m[8] += g_z;
+                let g_m3 = use_3d.bitselect(g_m, zero);
+                let g_m2 = g_m - g_m3;
+                g_u += g_m3 * c(2.0) * u;
+                g_v += g_m3 * c(2.0) * v;
+                // m = 2 |pi - p|^2, pi = (M02 / M22, M12 / M22).
+                let gpx = g_m2 * c(4.0) * (mx - px);
+                let gpy = g_m2 * c(4.0) * (my - py);
+                a_m[2] += gpx * inv_z;
+                a_m[5] += gpy * inv_z;
+                a_m[8] -= (gpx * mx + gpy * my) * inv_z;
                 // (u, v) = c.xy / c.z, c = h_u x h_v.
-                let gc = [
-                    g_u * h.inv_cz,
-                    g_v * h.inv_cz,
-                    -(g_u * h.u + g_v * h.v) * h.inv_cz,
-                ];
+                let gc = [g_u * inv, g_v * inv, -(g_u * u + g_v * v) * inv];
                 let hu = [px * m[6] - m[0], px * m[7] - m[1], px * m[8] - m[2]];
-                let g_hu = cross(&r.hv, &gc);
-                let g_hv = cross(&gc, &hu);
+                let g_hu = cross4(&hv, &gc);
+                let g_hv = cross4(&gc, &hu);
                 for k in 0..3 {
-                    acc.m[k] -= g_hu[k];
-                    acc.m[3 + k] -= g_hv[k];
-                    acc.m[6 + k] += px * g_hu[k] + py * g_hv[k];
+                    a_m[k] -= g_hu[k];
+                    a_m[3 + k] -= g_hv[k];
+                    a_m[6 + k] += px * g_hu[k] + py * g_hv[k];
                 }
             }
         }
-        grads[j] = acc;
+        let g = &mut grads[j];
+        for k in 0..3 {
+            g.color[k] = a_color[k].reduce_add();
+            g.normal[k] = a_normal[k].reduce_add();
+        }
+        g.opacity = a_opacity.reduce_add();
+        g.m = a_m.map(|v| v.reduce_add());
     }
     grads
 }
