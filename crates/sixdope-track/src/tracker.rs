@@ -54,6 +54,9 @@ pub struct TrackerConfig {
     pub optimize_keyframes: bool,
     /// A frame becomes a keyframe only with at least this support.
     pub keyframe_min_support: f64,
+    /// ... and at least this many feature inliers (rotation about an axis of shape symmetry is
+    /// seen by features only), and when it was tracked normally (not just re-localized).
+    pub keyframe_min_inliers: usize,
     /// Search radius of guided keyframe matching around the predicted pixel, pixels.
     pub guided_radius: f64,
     /// Put the previous frame in the pose graph as a fixed node (frame-to-frame odometry term);
@@ -78,6 +81,7 @@ impl Default for TrackerConfig {
             feature_gate: 0.02,
             optimize_keyframes: false,
             keyframe_min_support: 0.6,
+            keyframe_min_inliers: 12,
             prev_in_graph: true,
             guided_radius: 25.0,
         }
@@ -457,6 +461,8 @@ impl Tracker {
         };
         let mut keyframe = false;
         if support >= self.cfg.keyframe_min_support
+            && inliers >= self.cfg.keyframe_min_inliers
+            && status == TrackStatus::Ok
             && self
                 .pool
                 .qualifies(&pose, obs.valid_points, &self.cfg.keyframes)
