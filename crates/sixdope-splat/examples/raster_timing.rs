@@ -2,7 +2,8 @@
 //! reports wall time and process CPU time per iteration (useful on a loaded machine, where
 //! criterion's wall-clock figures include time spent waiting for a core).
 //!
-//! `cargo run --release -p sixdope-splat --example raster_timing [iterations]`
+//! `cargo run --release -p sixdope-splat --example raster_timing [iterations] [scene-filter]`
+//! (only scenes whose name contains `scene-filter` run, e.g. `20k`).
 
 #[path = "../benches/common/scenes.rs"]
 mod scenes;
@@ -30,7 +31,11 @@ fn main() {
         .nth(1)
         .and_then(|a| a.parse().ok())
         .unwrap_or(20);
+    let filter = std::env::args().nth(2).unwrap_or_default();
     for (name, model, cam, g) in [scenes::object_20k_160(), scenes::scene_100k_640()] {
+        if !name.contains(&filter) {
+            continue;
+        }
         let r = CpuBackend.forward(&model, &cam).expect("renders");
         let cover = r
             .output

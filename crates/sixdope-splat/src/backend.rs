@@ -189,12 +189,16 @@ impl Backend for CpuBackend {
         let (w, h) = (view.width, view.height);
         let k = camera.render_matrix();
         let pose = camera.t_cam_world();
-        let mut proj: Vec<Projected> =
-            project::project_all(model, &k, &pose.rotation, &pose.translation, w, h)
-                .into_iter()
-                .flatten()
-                .collect();
-        proj.sort_by(|a, b| a.depth.total_cmp(&b.depth).then(a.idx.cmp(&b.idx)));
+        let all = project::project_all(model, &k, &pose.rotation, &pose.translation, w, h);
+        // Depth order (ties by index: a total order, so the result is unique): sort small keys,
+        // then gather, rather than moving the large `Projected` records around.
+        let mut keys: Vec<(f64, u32, usize)> = all
+            .iter()
+            .enumerate()
+            .filter_map(|(pos, p)| p.as_ref().map(|p| (p.depth, p.idx, pos)))
+            .collect();
+        keys.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        let proj: Vec<Projected> = keys.iter().filter_map(|&(_, _, pos)| all[pos]).collect();
         let tiles = Tiles::build(&proj, w, h);
         let per_tile = raster::forward(&proj, &tiles);
         let mut color = Image::filled(w, h, [0.0; 3]);

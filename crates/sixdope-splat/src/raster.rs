@@ -169,13 +169,22 @@ fn row_span(s: &Projected, y: usize, xa: usize, xb: usize) -> Option<(usize, usi
     }
     // Column x is sampled at x + 0.5; the chords are exact up to rounding, so a margin of
     // 1e-3 pixel keeps the span conservative.
-    let l = (lo - 0.5 - 1e-3).ceil().max(xa as f64);
-    let h = (hi - 0.5 + 1e-3).floor().min(xb as f64);
-    let nonempty = l <= h;
+    // Clamping before rounding gives the same integers (the bounds are integers) and keeps the
+    // values non-negative, so truncating casts replace `ceil`/`floor` (library calls on the
+    // baseline x86-64 target, which lacks SSE4.1 `roundsd`).
+    let lf = (lo - 0.5 - 1e-3).max(xa as f64);
+    let hf = (hi - 0.5 + 1e-3).min(xb as f64);
+    let nonempty = lf <= hf;
     if !nonempty {
         return None;
     }
-    Some((l as usize, h as usize))
+    let t = lf as usize;
+    let l = if (t as f64) < lf { t + 1 } else { t };
+    let h = hf as usize;
+    if l > h {
+        return None;
+    }
+    Some((l, h))
 }
 
 #[inline(always)]
