@@ -27,20 +27,27 @@
 //! # Precision
 //! Everything is `f64`. The camera gradient is a sum over every pixel-splat pair (millions of
 //! terms) and the tests compare it with central finite differences; `f32` accumulation made those
-//! checks noisy, and on the baseline x86-64 target (SSE2, no `-C target-cpu`) `f32` gains only
-//! two SIMD lanes in a loop that is dominated by branches and `exp`.
+//! checks noisy, and the per-pair math (`(h_u x h_v).xy / (h_u x h_v).z` at `p_x` of a few
+//! hundred pixels) cancels badly in `f32`.
 //!
 //! # Performance
 //! Work is proportional to the number of composited splat-pixel pairs: per tile, splats are
 //! visited in depth order and each only over the pixels of its exact cut-off span (the chord of
 //! the `alpha = 1/255` conic and of the 2D filter circle on every row), so almost every visit
 //! composites (the 20k-splat benchmark object: 1.14 M candidate visits, 0.89 M composited
-//! pairs, about 48 splats per covered pixel). Each pair costs one division and an inlined `exp`
-//! forward, and about 150 scalar flops backward. `benches/raster.rs` (criterion) and
-//! `examples/raster_timing.rs` (wall and CPU time per iteration) time the two reference scenes;
-//! see the crate's report for figures. The limit is scalar `f64` arithmetic per pair: no
-//! `unsafe`, so no `std::arch` SIMD, and the baseline x86-64 target has no AVX; an 8-lane `f32`
-//! row kernel behind the same [`Backend`] trait (or a GPU backend) is the way to the 10 ms goal.
+//! pairs, about 48 splats per covered pixel). The forward and backward inner loops run four
+//! pixels of a row at a time in `f64x4` lanes of the safe SIMD crate `wide` (two SSE2 registers
+//! each on the baseline x86-64 target), branch-free within a chunk: lanes that do not composite
+//! are masked (forward) or neutralised to zero weight and gradient (backward). The kernel's `exp`
+//! (`exp(x / 16)^16` by a polynomial) uses only multiplications and additions, so the scalar
+//! reference, the forward and the backward kernels agree bit for bit on every cut-off decision.
+//! `benches/raster.rs` (criterion) and `examples/raster_timing.rs` (wall and CPU time per
+//! iteration) time the two reference scenes; see the crate's report for figures. The limit is
+//! now `f64` arithmetic at two lanes per SSE2 instruction (about 30 flops, one division forward
+//! and about 150 flops, two divisions backward per pair); a build with AVX enabled (which
+//! `wide` picks up at compile time) would run the same code on four-lane registers (not
+//! measured here), and a GPU backend behind the same [`Backend`] trait is the way to the 10 ms
+//! goal.
 
 pub mod adam;
 pub mod backend;
