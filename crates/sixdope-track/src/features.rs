@@ -40,7 +40,7 @@ impl Default for FeatureConfig {
         Self {
             max_features: 400,
             crop_pad: 8,
-            max_crop_side: 400,
+            max_crop_side: 240,
             contrast_threshold: 0.02,
             max_depth_spread: 0.015,
             normal_step: 3,
