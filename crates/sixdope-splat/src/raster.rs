@@ -452,9 +452,6 @@ fn forward_tile(
                 let g3 = u * u + v * v;
                 let mm = g3.simd_le(d2).bitselect(g3, d2);
                 let ok = live & mm.simd_le(m_cut) & cz.simd_ne(c(0.0));
-                if !ok.any() {
-                    continue;
-                }
                 let gauss = exp_neg4(c(-0.5) * mm.fast_min(m_cut));
                 let alpha = (opacity * gauss).fast_min(c(MAX_ALPHA));
                 let ok = ok & alpha.simd_ge(c(MIN_ALPHA));
@@ -772,9 +769,6 @@ where
                 let use_3d = g3.simd_le(d2);
                 let mm = use_3d.bitselect(g3, d2);
                 let ok = live & mm.simd_le(m_cut) & cz.simd_ne(zero);
-                if !ok.any() {
-                    continue;
-                }
                 let gauss = exp_neg4(c(-0.5) * mm.fast_min(m_cut));
                 let raw = opacity * gauss;
                 let alpha = raw.fast_min(c(MAX_ALPHA));
