@@ -6,8 +6,9 @@
 use clap::{Parser, Subcommand};
 
 mod cmd;
-#[allow(dead_code)] // wired into `track` once the tracker lands
 mod report;
+#[cfg(feature = "rerun")]
+mod rerun_log;
 
 /// Online, model-free 6D object pose tracking and reconstruction from one RGB-D camera.
 #[derive(Parser)]

@@ -221,6 +221,8 @@ fn run_entry(e: &SuiteEntry, base: &Path, out_root: &Path, args: &Args) -> anyho
         config: TrackerConfig::default(),
         first_mask_only: false,
         progress: !args.quiet,
+        field: None,
+        rerun: None,
     };
     let run = track_sequence(seq, &opts, &out)?;
     let (mut add, mut adds) = (None, None);

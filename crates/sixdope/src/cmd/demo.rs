@@ -9,7 +9,9 @@ use anyhow::Context;
 use sixdope_synth::{ModelSpec, NoiseLevel, SynthConfig, SynthSequence};
 use sixdope_track::TrackerConfig;
 
-use super::track::{RunOptions, evaluate, track_sequence, write_summary};
+use super::track::{
+    FieldArgs, RunOptions, evaluate, print_field, report, track_sequence, write_summary,
+};
 
 /// Arguments of `sixdope demo`.
 #[derive(clap::Args, Debug, Clone)]
@@ -35,6 +37,11 @@ pub struct Args {
     /// Image width (the height is 3/4 of it).
     #[arg(long, default_value_t = 640)]
     pub width: usize,
+    /// Do not write `OUT/report.html`.
+    #[arg(long)]
+    pub no_report: bool,
+    #[command(flatten)]
+    pub field: FieldArgs,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -87,6 +94,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         config: TrackerConfig::default(),
         first_mask_only: false,
         progress: !args.quiet,
+        field: args.field.options(),
+        rerun: None,
     };
     let mut run = track_sequence(Box::new(seq), &opts, &out)?;
     let s = &mut run.summary;
@@ -99,10 +108,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         s.mean_ms,
         s.mean_wall_ms
     );
-    let (add, adds) = evaluate(points, &run.gt, &run.poses)?;
-    s.add_auc = Some(add);
-    s.adds_auc = Some(adds);
+    print_field(s.field.as_ref(), &out);
+    let rep = evaluate(points, &run.gt, &run.poses)?;
+    s.add_auc = Some(rep.add_auc);
+    s.adds_auc = Some(rep.adds_auc);
     write_summary(&out, s)?;
+    if !args.no_report {
+        report(&out, &run, Some(&rep));
+    }
     println!("outputs: {}", out.display());
     println!("  poses/<stem>.txt   tracked object-in-camera poses (tracker's object frame)");
     println!("  track.jsonl        per frame: status, inliers, support, keyframes used, ms");

@@ -12,6 +12,7 @@ use std::time::Instant;
 use anyhow::Context;
 use sixdope_geom::{ObjectInCamera, Vec3};
 use sixdope_io::sequence::{Format, OpenOptions, Sequence, open_sequence};
+use sixdope_track::field::{FieldConfig, FieldEvent, FieldWorker, KeyframeInput, WorkerConfig};
 use sixdope_track::{FrameInput, TrackStatus, Tracker, TrackerConfig};
 
 /// Arguments of `sixdope track`.
@@ -52,9 +53,99 @@ pub struct Args {
     /// Also optimize non-fixed keyframes in every frame's pose graph.
     #[arg(long)]
     pub optimize_keyframes: bool,
+    /// Do not write `OUT/report.html`.
+    #[arg(long)]
+    pub no_report: bool,
+    #[command(flatten)]
+    pub field: FieldArgs,
+    /// Log the run to a rerun `.rrd` file (needs a build with `--features rerun`).
+    #[arg(long, value_name = "FILE.rrd")]
+    pub rerun: Option<PathBuf>,
+    /// Stream the run to a running rerun viewer at HOST:PORT (needs `--features rerun`).
+    #[arg(long, value_name = "HOST:PORT", conflicts_with = "rerun")]
+    pub rerun_addr: Option<String>,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
+}
+
+/// Object-field switches shared by `track` and `demo`.
+#[derive(clap::Args, Debug, Clone, Default)]
+pub struct FieldArgs {
+    /// No Gaussian object field (tracker only; no `gaussians.ply` / `mesh.ply`).
+    #[arg(long)]
+    pub no_field: bool,
+    /// Synchronous field (the paper's mode): the tracker waits for a round after every batch of
+    /// new keyframes.
+    #[arg(long)]
+    pub sync: bool,
+    /// Ablation: train the field on every keyframe instead of the dynamic selection.
+    #[arg(long)]
+    pub no_kf_selection: bool,
+    /// Ablation: prune by an absolute opacity threshold instead of the opacity percentile.
+    #[arg(long)]
+    pub vanilla_pruning: bool,
+    /// Also write the splats after every round, `OUT/rounds/gaussians_<k>.ply`.
+    #[arg(long)]
+    pub save_every_round: bool,
+}
+
+impl FieldArgs {
+    /// The field settings these switches ask for (`None` with `--no-field`).
+    pub fn options(&self) -> Option<FieldOptions> {
+        if self.no_field {
+            return None;
+        }
+        Some(FieldOptions {
+            config: FieldConfig {
+                keyframe_selection: !self.no_kf_selection,
+                vanilla_pruning: self.vanilla_pruning,
+                ..FieldConfig::default()
+            },
+            worker: WorkerConfig {
+                manual: self.sync,
+                ..WorkerConfig::default()
+            },
+            save_every_round: self.save_every_round,
+        })
+    }
+}
+
+/// How the object field runs beside the tracker.
+#[derive(Debug, Clone)]
+pub struct FieldOptions {
+    /// Field settings.
+    pub config: FieldConfig,
+    /// When rounds start; `manual` is the synchronous mode (a round after every
+    /// `round_every_keyframes` new keyframes, the tracker waiting for it).
+    pub worker: WorkerConfig,
+    /// Write `OUT/rounds/gaussians_<k>.ply` after every round.
+    pub save_every_round: bool,
+}
+
+/// What the object field did, as written to `summary.json` (absent with `--no-field`).
+#[derive(Debug, Clone, Default, serde::Serialize)]
+pub struct FieldSummary {
+    /// Training rounds finished (including the final one at the end of the run).
+    pub rounds: usize,
+    /// Rounds dropped (NaN / divergence / not ready) while tracking.
+    pub rounds_dropped: usize,
+    /// Splats in the final model.
+    pub splats: usize,
+    /// Keyframes handed to the field.
+    pub keyframes_sent: usize,
+    /// Refined keyframe poses handed back to the tracker while tracking.
+    pub poses_applied: usize,
+    /// Duration of the first round finished while tracking (not the final one), seconds.
+    pub first_round_s: Option<f64>,
+    /// When the first round's result reached the tracker, seconds after the run started.
+    pub first_round_done_at_s: Option<f64>,
+    /// Time of the end-of-run work (final round, exports, mesh fusion), seconds.
+    pub finish_s: f64,
+    /// Vertices of `mesh.ply` (0 when none was written).
+    pub mesh_vertices: usize,
+    /// Warnings of the field (it never fails the run).
+    pub warnings: Vec<String>,
 }
 
 /// What a tracking run did, as written to `summary.json`.
@@ -84,6 +175,8 @@ pub struct Summary {
     pub add_auc: Option<f64>,
     /// ADD-S AUC (percent) when evaluated.
     pub adds_auc: Option<f64>,
+    /// The object field's work, when it ran.
+    pub field: Option<FieldSummary>,
 }
 
 /// Opens the sequence named by `args`.
@@ -149,6 +242,139 @@ pub struct RunOptions {
     pub first_mask_only: bool,
     /// Show a progress bar.
     pub progress: bool,
+    /// The object field beside the tracker (`None`: tracker only).
+    pub field: Option<FieldOptions>,
+    /// Where to log the run for the rerun viewer (`None`: nowhere).
+    pub rerun: Option<RerunTarget>,
+}
+
+/// Where `--rerun` / `--rerun-addr` send the run.
+#[derive(Debug, Clone)]
+pub enum RerunTarget {
+    /// An `.rrd` file.
+    File(PathBuf),
+    /// A running viewer, `HOST:PORT` or a URL.
+    Addr(String),
+}
+
+/// The rerun logger of a run; every method is a no-op without the `rerun` feature or target,
+/// and a logging failure is a warning (once) that turns logging off.
+struct RerunSink {
+    #[cfg(feature = "rerun")]
+    log: Option<crate::rerun_log::RerunLogger>,
+}
+
+impl RerunSink {
+    fn open(target: Option<&RerunTarget>) -> anyhow::Result<Self> {
+        #[cfg(feature = "rerun")]
+        {
+            use crate::rerun_log::RerunLogger;
+            let log = match target {
+                None => None,
+                Some(RerunTarget::File(p)) => Some(RerunLogger::to_file(p)?),
+                Some(RerunTarget::Addr(a)) => Some(RerunLogger::connect(a)?),
+            };
+            Ok(Self { log })
+        }
+        #[cfg(not(feature = "rerun"))]
+        match target {
+            None => Ok(Self {}),
+            Some(RerunTarget::File(p)) => anyhow::bail!(
+                "--rerun {}: this sixdope was built without the rerun feature \
+                 (rebuild with `cargo build --release -p sixdope --features rerun`)",
+                p.display()
+            ),
+            Some(RerunTarget::Addr(a)) => anyhow::bail!(
+                "--rerun-addr {a}: this sixdope was built without the rerun feature \
+                 (rebuild with `cargo build --release -p sixdope --features rerun`)"
+            ),
+        }
+    }
+
+    #[cfg(feature = "rerun")]
+    fn check(&mut self, r: anyhow::Result<()>, bar: &indicatif::ProgressBar) {
+        if let Err(e) = r {
+            bar.suspend(|| eprintln!("warning: rerun logging stopped: {e:#}"));
+            self.log = None;
+        }
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn frame(
+        &mut self,
+        index: usize,
+        stem: &str,
+        f: &sixdope_io::sequence::Frame,
+        mask: Option<&sixdope_geom::Image<bool>>,
+        pose: Option<&ObjectInCamera>,
+        status: &str,
+        ms: f64,
+        bar: &indicatif::ProgressBar,
+    ) {
+        #[cfg(feature = "rerun")]
+        if let Some(l) = &self.log {
+            let r = l.log_frame(
+                index, stem, &f.camera, &f.rgb, &f.depth, mask, pose, status, ms,
+            );
+            self.check(r, bar);
+        }
+        #[cfg(not(feature = "rerun"))]
+        let _ = (index, stem, f, mask, pose, status, ms, bar);
+    }
+
+    fn keyframes(
+        &mut self,
+        index: usize,
+        tracker: &Tracker,
+        camera: &sixdope_geom::PinholeCamera,
+        bar: &indicatif::ProgressBar,
+    ) {
+        #[cfg(feature = "rerun")]
+        if let Some(l) = &self.log {
+            let kfs: Vec<(usize, sixdope_geom::CameraInObject)> = tracker
+                .keyframes()
+                .iter()
+                .map(|k| (k.id, sixdope_geom::CameraInObject::from_se3(k.pose)))
+                .collect();
+            let r = l.log_keyframes(index, &kfs, camera);
+            self.check(r, bar);
+        }
+        #[cfg(not(feature = "rerun"))]
+        let _ = (index, tracker, camera, bar);
+    }
+
+    /// A new field model: its splat centres, and its render at the current frame's pose.
+    fn round(
+        &mut self,
+        index: usize,
+        model: &sixdope_splat::SplatModel,
+        camera: &sixdope_geom::PinholeCamera,
+        pose: &ObjectInCamera,
+        bar: &indicatif::ProgressBar,
+    ) {
+        #[cfg(feature = "rerun")]
+        if let Some(l) = &self.log {
+            let pts: Vec<Vec3> = model
+                .means
+                .iter()
+                .map(|m| Vec3::new(m[0], m[1], m[2]))
+                .collect();
+            let mut r = l.log_points(index, "splats", &pts, None);
+            if r.is_ok() {
+                r = sixdope_track::field::render_model(model, camera, pose.se3(), None)
+                    .map_err(anyhow::Error::from)
+                    .and_then(|out| {
+                        let rgb = out
+                            .color
+                            .map(|c| c.map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8));
+                        l.log_render(index, &rgb)
+                    });
+            }
+            self.check(r, bar);
+        }
+        #[cfg(not(feature = "rerun"))]
+        let _ = (index, model, camera, pose, bar);
+    }
 }
 
 /// Tracked poses and GT collected by a run.
@@ -159,6 +385,242 @@ pub struct RunOutput {
     pub poses: Vec<(String, ObjectInCamera)>,
     /// `(stem, GT T_cam_obj)` where the sequence has it.
     pub gt: Vec<(String, ObjectInCamera)>,
+    /// The sequence, handed back for the report's contact sheet.
+    pub seq: Box<dyn Sequence>,
+}
+
+/// The object field running beside the tracker during one run.
+struct FieldRun {
+    opts: FieldOptions,
+    worker: Option<FieldWorker>,
+    out: PathBuf,
+    start: Instant,
+    summary: FieldSummary,
+    /// Keyframes sent since the last synchronous round.
+    since_round: usize,
+}
+
+impl FieldRun {
+    fn new(opts: FieldOptions, out: &Path, start: Instant) -> Self {
+        let worker = FieldWorker::spawn(opts.config.clone(), opts.worker.clone());
+        Self {
+            opts,
+            worker: Some(worker),
+            out: out.to_path_buf(),
+            start,
+            summary: FieldSummary::default(),
+            since_round: 0,
+        }
+    }
+
+    fn warn(&mut self, bar: &indicatif::ProgressBar, msg: String) {
+        bar.suspend(|| eprintln!("warning: object field: {msg}"));
+        if self.summary.warnings.len() < 50 {
+            self.summary.warnings.push(msg);
+        }
+    }
+
+    /// Hands the tracker's new keyframe `id` (the frame just processed) to the field.
+    fn send_keyframe(
+        &mut self,
+        tracker: &Tracker,
+        id: usize,
+        f: &sixdope_io::sequence::Frame,
+        mask: Option<&sixdope_geom::Image<bool>>,
+        pose: &ObjectInCamera,
+    ) {
+        let Some(worker) = &self.worker else { return };
+        let Some(mask) = mask else {
+            // First-mask-only runs have no observed mask for later keyframes.
+            return;
+        };
+        if !tracker.keyframes().iter().any(|k| k.id == id) {
+            return;
+        }
+        let kf = KeyframeInput {
+            id,
+            rgb: f.rgb.clone(),
+            depth: f.depth.clone(),
+            mask: mask.clone(),
+            camera: f.camera,
+            t_cam_obj: *pose.se3(),
+        };
+        match worker.add_keyframe(kf) {
+            Ok(()) => {
+                self.summary.keyframes_sent += 1;
+                self.since_round += 1;
+            }
+            Err(e) => {
+                self.worker = None;
+                self.warn(
+                    &indicatif::ProgressBar::hidden(),
+                    format!("{e}; field stopped"),
+                );
+                return;
+            }
+        }
+        // Keyframe poses the tracker's graph moved since they were sent.
+        if tracker.config().optimize_keyframes {
+            for k in tracker
+                .keyframes()
+                .iter()
+                .filter(|k| !k.fixed && k.id != id)
+            {
+                let t_cam_obj = k.pose.inverse();
+                let _ = worker.set_keyframe_pose(k.id, t_cam_obj);
+            }
+        }
+    }
+
+    /// Synchronous round when due, then hands every refined keyframe pose to the tracker.
+    /// Returns the newest model when a round finished since the last call.
+    fn update(
+        &mut self,
+        tracker: &mut Tracker,
+        bar: &indicatif::ProgressBar,
+    ) -> Option<std::sync::Arc<sixdope_splat::SplatModel>> {
+        let worker = self.worker.as_ref()?;
+        if self.opts.worker.manual
+            && self.since_round >= self.opts.worker.round_every_keyframes.max(1)
+            && self.summary.keyframes_sent >= self.opts.worker.min_keyframes
+        {
+            self.since_round = 0;
+            // The report also arrives as an event, handled below.
+            if let Err(e) = worker.run_round_now() {
+                self.summary.rounds_dropped += 1;
+                let msg = format!("synchronous round: {e}");
+                self.warn(bar, msg);
+            }
+        }
+        let worker = self.worker.as_ref()?;
+        let events = worker.poll();
+        let mut newest = None;
+        for ev in events {
+            match ev {
+                FieldEvent::Round { report, model } => {
+                    self.summary.rounds += 1;
+                    self.summary.splats = model.len();
+                    if self.summary.first_round_s.is_none() {
+                        self.summary.first_round_s = Some(report.duration.as_secs_f64());
+                        self.summary.first_round_done_at_s =
+                            Some(self.start.elapsed().as_secs_f64());
+                    }
+                    for (id, p) in &report.poses {
+                        // Keyframes the tracker dropped meanwhile are simply not found.
+                        if tracker
+                            .set_keyframe_pose(*id, ObjectInCamera::from_se3(*p), true)
+                            .is_ok()
+                        {
+                            self.summary.poses_applied += 1;
+                        }
+                    }
+                    if self.opts.save_every_round {
+                        let dir = self.out.join("rounds");
+                        let path = dir.join(format!("gaussians_{}.ply", report.round));
+                        let data = sixdope_track::field::export_ply(&model);
+                        if let Err(e) = std::fs::create_dir_all(&dir)
+                            .map_err(anyhow::Error::from)
+                            .and_then(|()| {
+                                sixdope_io::gaussian_ply::write_gaussian_ply(&path, &data)
+                                    .map_err(anyhow::Error::from)
+                            })
+                        {
+                            self.warn(bar, format!("cannot write {}: {e}", path.display()));
+                        }
+                    }
+                    newest = Some(model);
+                }
+                FieldEvent::RoundDropped { reason } => {
+                    if !self.opts.worker.manual {
+                        self.summary.rounds_dropped += 1;
+                    }
+                    if self.summary.warnings.len() < 50 {
+                        self.summary
+                            .warnings
+                            .push(format!("round dropped: {reason}"));
+                    }
+                }
+                FieldEvent::KeyframeSkipped { id, reason } => {
+                    if self.summary.warnings.len() < 50 {
+                        self.summary
+                            .warnings
+                            .push(format!("keyframe {id} skipped: {reason}"));
+                    }
+                }
+            }
+        }
+        newest
+    }
+
+    /// Final round, then `gaussians.ply` and `mesh.ply`. Every failure is a warning.
+    fn finish(mut self, progress: bool) -> FieldSummary {
+        let t0 = Instant::now();
+        let bar = indicatif::ProgressBar::hidden();
+        let Some(worker) = self.worker.take() else {
+            return self.summary;
+        };
+        if progress {
+            eprintln!("object field: final round and exports...");
+        }
+        let field = match worker.finish(true) {
+            Ok(f) => f,
+            Err(e) => {
+                self.warn(&bar, format!("{e}"));
+                return self.summary;
+            }
+        };
+        self.summary.rounds = field.rounds();
+        self.summary.splats = field.model().len();
+        if field.model().is_empty() {
+            self.warn(
+                &bar,
+                "no splats: gaussians.ply and mesh.ply not written".into(),
+            );
+            self.summary.finish_s = t0.elapsed().as_secs_f64();
+            return self.summary;
+        }
+        let ply = self.out.join("gaussians.ply");
+        if let Err(e) = sixdope_io::gaussian_ply::write_gaussian_ply(&ply, &field.export_ply()) {
+            self.warn(&bar, format!("{e}"));
+        }
+        match fuse_mesh(&field) {
+            Ok(mesh) if !mesh.vertices.is_empty() => {
+                let path = self.out.join("mesh.ply");
+                match sixdope_io::mesh::write_ply(&path, &mesh) {
+                    Ok(()) => self.summary.mesh_vertices = mesh.vertices.len(),
+                    Err(e) => self.warn(&bar, format!("{e}")),
+                }
+            }
+            Ok(_) => self.warn(&bar, "TSDF fusion gave an empty mesh".into()),
+            Err(e) => self.warn(&bar, format!("mesh: {e:#}")),
+        }
+        self.summary.finish_s = t0.elapsed().as_secs_f64();
+        self.summary
+    }
+}
+
+/// TSDF fusion of the field's rendered depth at every keyframe viewpoint (object frame), then
+/// marching cubes: the mesh of `OUT/mesh.ply`, with vertex colours from the keyframes' RGB.
+fn fuse_mesh(field: &sixdope_track::field::ObjectField) -> anyhow::Result<sixdope_geom::TriMesh> {
+    let (centre, radius) = field.bounds();
+    anyhow::ensure!(
+        radius.is_finite() && radius > 0.0 && centre.iter().all(|c| c.is_finite()),
+        "bad object bounds (centre {centre:?}, radius {radius} m)"
+    );
+    let half = Vec3::repeat(radius * 1.2);
+    let voxel = (radius / 64.0).clamp(0.0015, 0.004);
+    let mut vol = sixdope_eval::TsdfVolume::new(centre - half, centre + half, voxel, 3.0 * voxel)?;
+    for kf in field.keyframe_depths()? {
+        let mask = kf.depth.map(|d| *d > 0.0);
+        vol.integrate(
+            &kf.depth,
+            Some(&kf.rgb),
+            Some(&mask),
+            &kf.camera,
+            &ObjectInCamera::from_se3(kf.t_cam_obj),
+        )?;
+    }
+    Ok(vol.extract_mesh())
 }
 
 fn median(v: &[f64]) -> f64 {
@@ -217,7 +679,13 @@ pub fn track_sequence(
         mean_wall_ms: 0.0,
         add_auc: None,
         adds_auc: None,
+        field: None,
     };
+    let mut rerun = RerunSink::open(opts.rerun.as_ref())?;
+    let mut field = opts
+        .field
+        .as_ref()
+        .map(|f| FieldRun::new(f.clone(), out, Instant::now()));
     let mut times = Vec::new();
     let mut poses = Vec::new();
     let mut gt = Vec::new();
@@ -225,13 +693,14 @@ pub fn track_sequence(
     // Decode ahead on a second thread while the tracker works.
     let (tx, rx) = mpsc::sync_channel(3);
     let indices = opts.indices.clone();
-    let result: anyhow::Result<()> = std::thread::scope(|s| {
-        s.spawn(move || {
+    let result: anyhow::Result<Box<dyn Sequence>> = std::thread::scope(|s| {
+        let decoder = s.spawn(move || {
             for (k, &i) in indices.iter().enumerate() {
                 if tx.send((k, seq.frame(i))).is_err() {
                     break;
                 }
             }
+            seq
         });
         let mut first = true;
         for (k, frame) in rx {
@@ -260,6 +729,29 @@ pub fn track_sequence(
                         mask,
                         camera: &f.camera,
                     });
+                    let index = opts.indices[k];
+                    let tracked = !tracker.keyframes().is_empty();
+                    rerun.frame(
+                        index,
+                        &stem,
+                        &f,
+                        mask,
+                        tracked.then_some(&r.pose),
+                        r.status.as_str(),
+                        r.ms,
+                        &bar,
+                    );
+                    if r.keyframe {
+                        rerun.keyframes(index, &tracker, &f.camera, &bar);
+                    }
+                    if let Some(fr) = field.as_mut() {
+                        if r.keyframe {
+                            fr.send_keyframe(&tracker, index, &f, mask, &r.pose);
+                        }
+                        if let Some(model) = fr.update(&mut tracker, &bar) {
+                            rerun.round(index, &model, &f.camera, &r.pose, &bar);
+                        }
+                    }
                     if tracker.keyframes().is_empty() {
                         // Not initialised: no pose to report yet.
                     } else {
@@ -288,6 +780,11 @@ pub fn track_sequence(
             }
             if status_str != "skipped" {
                 times.push(res.ms);
+            }
+            if status_str == "skipped"
+                && let Some(fr) = field.as_mut()
+            {
+                let _ = fr.update(&mut tracker, &bar);
             }
             let has_pose = !tracker.keyframes().is_empty();
             if has_pose {
@@ -320,15 +817,49 @@ pub fn track_sequence(
             ));
             bar.inc(1);
         }
-        Ok(())
+        decoder
+            .join()
+            .map_err(|_| anyhow::anyhow!("the frame decoding thread panicked"))
     });
-    result?;
+    let seq = result?;
     bar.finish_and_clear();
+    if let Some(fr) = field {
+        summary.field = Some(fr.finish(opts.progress));
+    }
     summary.keyframes = tracker.keyframes().len();
     summary.mean_ms = times.iter().sum::<f64>() / times.len().max(1) as f64;
     summary.median_ms = median(&times);
     summary.mean_wall_ms = wall.elapsed().as_secs_f64() * 1e3 / summary.frames.max(1) as f64;
-    Ok(RunOutput { summary, poses, gt })
+    Ok(RunOutput {
+        summary,
+        poses,
+        gt,
+        seq,
+    })
+}
+
+/// Prints what the object field did and where its outputs are.
+pub fn print_field(f: Option<&FieldSummary>, out: &Path) {
+    let Some(f) = f else { return };
+    println!(
+        "object field: {} rounds ({} dropped), {} splats, {} keyframes, {} refined poses applied, first round {} (done {} after the start), {:.1} s at the end",
+        f.rounds,
+        f.rounds_dropped,
+        f.splats,
+        f.keyframes_sent,
+        f.poses_applied,
+        f.first_round_s
+            .map_or("none".into(), |t| format!("{t:.1} s")),
+        f.first_round_done_at_s
+            .map_or("-".into(), |t| format!("{t:.1} s")),
+        f.finish_s
+    );
+    if f.splats > 0 {
+        println!("  splats: {}", out.join("gaussians.ply").display());
+    }
+    if f.mesh_vertices > 0 {
+        println!("  mesh:   {}", out.join("mesh.ply").display());
+    }
 }
 
 /// Writes `summary.json` into `out`.
@@ -338,12 +869,12 @@ pub fn write_summary(out: &Path, summary: &Summary) -> anyhow::Result<()> {
     std::fs::write(&p, text + "\n").with_context(|| format!("writing {}", p.display()))
 }
 
-/// Scores poses against GT with model points; prints and returns `(ADD AUC, ADD-S AUC)`.
+/// Scores poses against GT with model points; prints the AUCs and returns the full report.
 pub fn evaluate(
     points: Vec<Vec3>,
     gt: &[(String, ObjectInCamera)],
     pred: &[(String, ObjectInCamera)],
-) -> anyhow::Result<(f64, f64)> {
+) -> anyhow::Result<sixdope_eval::PoseReport> {
     let ev = sixdope_eval::PoseEvaluation::new(points)?;
     let rep = ev.evaluate(gt, pred)?;
     println!(
@@ -355,7 +886,28 @@ pub fn evaluate(
         rep.frames,
         rep.missing
     );
-    Ok((rep.add_auc, rep.adds_auc))
+    Ok(rep)
+}
+
+/// Writes `OUT/report.html` for a finished run and prints its path; a failure is a warning (the
+/// run's own outputs are already written).
+pub fn report(out: &Path, run: &RunOutput, evaluation: Option<&sixdope_eval::PoseReport>) {
+    let inputs = crate::report::ReportInputs {
+        out_dir: out,
+        sequence: Some(run.seq.as_ref()),
+        ground_truth: if run.gt.is_empty() {
+            None
+        } else {
+            Some(&run.gt)
+        },
+        evaluation,
+        axis_length_m: 0.08,
+        thumbnails: 12,
+    };
+    match crate::report::write_report(&inputs) {
+        Ok(p) => println!("report: {}", p.display()),
+        Err(e) => eprintln!("warning: no report: {e:#}"),
+    }
 }
 
 /// Runs `sixdope track`.
@@ -381,12 +933,19 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         config,
         first_mask_only: args.first_mask_only,
         progress: !args.quiet,
+        field: args.field.options(),
+        rerun: match (&args.rerun, &args.rerun_addr) {
+            (Some(p), _) => Some(RerunTarget::File(p.clone())),
+            (None, Some(a)) => Some(RerunTarget::Addr(a.clone())),
+            (None, None) => None,
+        },
     };
     let model = match &args.eval {
         Some(p) => Some(load_model_points(p)?),
         None => None,
     };
     let mut out = track_sequence(seq, &opts, &args.out)?;
+    let mut evaluation = None;
     let s = &mut out.summary;
     println!(
         "{}: {} frames, {} ok, {} relocalized, {} lost, {} skipped, {} keyframes, {:.1} ms/frame mean ({:.1} median, {:.1} wall incl. decoding)",
@@ -401,6 +960,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         s.median_ms,
         s.mean_wall_ms
     );
+    print_field(s.field.as_ref(), &args.out);
     let model = match model {
         Some(m) => Some(m),
         None if !out.gt.is_empty() => match find_model(&args.seq, args.object.as_deref()) {
@@ -419,12 +979,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         if out.gt.is_empty() {
             println!("no ground-truth poses in the sequence: nothing to score (see --poses)");
         } else {
-            let (add, adds) = evaluate(points, &out.gt, &out.poses)?;
-            s.add_auc = Some(add);
-            s.adds_auc = Some(adds);
+            let rep = evaluate(points, &out.gt, &out.poses)?;
+            s.add_auc = Some(rep.add_auc);
+            s.adds_auc = Some(rep.adds_auc);
+            evaluation = Some(rep);
         }
     }
     write_summary(&args.out, s)?;
     println!("poses in {}", args.out.join("poses").display());
+    if !args.no_report {
+        report(&args.out, &out, evaluation.as_ref());
+    }
     Ok(())
 }

@@ -57,7 +57,12 @@ pub fn overlay_png(
             ] {
                 let e = pose.transform_point(&(axis * axis_length_m));
                 if let Some(e2) = cam.project(&e) {
-                    line(&mut img, o2, e2, color);
+                    // Three pixels wide (one per thumbnail pixel after 2x downscaling).
+                    let w = factor.max(1) as f64;
+                    for (dx, dy) in [(0.0, 0.0), (w, 0.0), (-w, 0.0), (0.0, w), (0.0, -w)] {
+                        let sh = |p: [f64; 2]| [p[0] + dx * 0.5, p[1] + dy * 0.5];
+                        line(&mut img, sh(o2), sh(e2), color);
+                    }
                 }
             }
         }

@@ -107,16 +107,33 @@ pub fn write_report(inputs: &ReportInputs<'_>) -> anyhow::Result<PathBuf> {
     // Summary.
     h.push_str("<h2>Summary</h2><table id=\"summary\">");
     if let Some(obj) = summary.as_object() {
+        // Scalars, then one level of nested objects (e.g. the object field's) as `outer.inner`.
+        let mut rows: Vec<(String, &serde_json::Value)> = Vec::new();
         for (k, v) in obj {
-            if v.is_object() || v.is_array() {
-                continue;
+            match v {
+                serde_json::Value::Object(inner) => {
+                    for (ik, iv) in inner {
+                        rows.push((format!("{k}.{ik}"), iv));
+                    }
+                }
+                _ => rows.push((k.clone(), v)),
             }
+        }
+        for (k, v) in rows {
+            let text = match v {
+                serde_json::Value::Array(_) | serde_json::Value::Object(_) => continue,
+                serde_json::Value::String(t) => t.clone(),
+                serde_json::Value::Number(n) if n.is_f64() => {
+                    format!("{:.3}", n.as_f64().unwrap_or(f64::NAN))
+                }
+                _ => v.to_string(),
+            };
             let _ = write!(
                 h,
                 "<tr><th>{}</th><td data-key=\"{}\">{}</td></tr>",
-                html_escape(k),
-                html_escape(k),
-                html_escape(&v.to_string())
+                html_escape(&k),
+                html_escape(&k),
+                html_escape(&text)
             );
         }
     }

@@ -1,0 +1,100 @@
+//! `OUT/report.html` after a short synthetic `sixdope demo` run: the page must hold the contact
+//! sheet (inline PNG thumbnails), the SVG charts, and the same metrics as `summary.json`.
+
+#![allow(clippy::unwrap_used)] // test helpers: a failure should panic with its message
+
+use std::path::PathBuf;
+use std::process::Command;
+
+fn exe() -> PathBuf {
+    PathBuf::from(env!("CARGO_BIN_EXE_sixdope"))
+}
+
+/// The text of the `<td>` right after the `<th>` named `header`.
+fn cell_after<'a>(html: &'a str, header: &str) -> &'a str {
+    let th = format!("<th>{header}</th>");
+    let at = html
+        .find(&th)
+        .unwrap_or_else(|| panic!("no {th} in the report"))
+        + th.len();
+    let rest = &html[at..];
+    let open = rest.find('>').unwrap() + 1;
+    let close = rest.find("</td>").unwrap();
+    &rest[open..close]
+}
+
+#[test]
+fn demo_report_shows_thumbnails_charts_and_the_summary_metrics() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("demo");
+    let o = Command::new(exe())
+        .args(["demo", "--frames", "20", "--width", "320", "--quiet"])
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success(),
+        "demo failed:\n{stdout}\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let report = out.join("report.html");
+    assert!(
+        stdout.contains(&report.display().to_string()),
+        "the report path is not printed:\n{stdout}"
+    );
+    let html = std::fs::read_to_string(&report).unwrap();
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+
+    let thumbs = html.matches("class=\"thumb\"").count();
+    assert!(thumbs > 0, "no thumbnails");
+    assert_eq!(
+        html.matches("data:image/png;base64,").count(),
+        thumbs,
+        "every thumbnail is an inline PNG"
+    );
+    // Pose curves (2), GT error curves (2), accuracy-threshold curves (1), timing histogram (1).
+    let svgs = html.matches("<svg").count();
+    assert!(svgs >= 6, "{svgs} SVG charts");
+    assert!(html.contains("Accuracy–threshold curves"));
+    assert!(html.contains("Errors against ground truth"));
+
+    let add = summary["add_auc"].as_f64().unwrap();
+    let adds = summary["adds_auc"].as_f64().unwrap();
+    assert_eq!(cell_after(&html, "ADD AUC (%)"), format!("{add:.2}"));
+    assert_eq!(cell_after(&html, "ADD-S AUC (%)"), format!("{adds:.2}"));
+    let frames = summary["frames"].as_u64().unwrap();
+    assert_eq!(frames, 20);
+    assert_eq!(cell_after(&html, "frames"), frames.to_string());
+    assert_eq!(cell_after(&html, "GT frames"), "20");
+    let keyframes = summary["keyframes"].as_u64().unwrap();
+    assert!(
+        html.contains(&format!("<p id=\"keyframes\">{keyframes} keyframes")),
+        "keyframe count differs from summary.json ({keyframes})"
+    );
+}
+
+#[test]
+fn no_report_flag_writes_no_report() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("demo");
+    let o = Command::new(exe())
+        .args([
+            "demo",
+            "--frames",
+            "5",
+            "--width",
+            "240",
+            "--quiet",
+            "--no-report",
+        ])
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(out.join("summary.json").is_file());
+    assert!(!out.join("report.html").exists());
+}
