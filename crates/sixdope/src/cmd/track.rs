@@ -142,6 +142,10 @@ pub struct FieldSummary {
     pub first_round_done_at_s: Option<f64>,
     /// Time of the end-of-run work (final round, exports, mesh fusion), seconds.
     pub finish_s: f64,
+    /// Of `finish_s`, the final round on the keyframes no round has seen yet, seconds.
+    pub final_round_s: f64,
+    /// Of `finish_s`, rendering the keyframe depths and the TSDF fusion of `mesh.ply`, seconds.
+    pub mesh_s: f64,
     /// Vertices of `mesh.ply` (0 when none was written).
     pub mesh_vertices: usize,
     /// Warnings of the field (it never fails the run).
@@ -569,6 +573,7 @@ impl FieldRun {
                 return self.summary;
             }
         };
+        self.summary.final_round_s = t0.elapsed().as_secs_f64();
         self.summary.rounds = field.rounds();
         self.summary.splats = field.model().len();
         if field.model().is_empty() {
@@ -583,7 +588,10 @@ impl FieldRun {
         if let Err(e) = sixdope_io::gaussian_ply::write_gaussian_ply(&ply, &field.export_ply()) {
             self.warn(&bar, format!("{e}"));
         }
-        match fuse_mesh(&field) {
+        let t_mesh = Instant::now();
+        let fused = fuse_mesh(&field);
+        self.summary.mesh_s = t_mesh.elapsed().as_secs_f64();
+        match fused {
             Ok(mesh) if !mesh.vertices.is_empty() => {
                 let path = self.out.join("mesh.ply");
                 match sixdope_io::mesh::write_ply(&path, &mesh) {
@@ -823,13 +831,14 @@ pub fn track_sequence(
     });
     let seq = result?;
     bar.finish_and_clear();
-    if let Some(fr) = field {
-        summary.field = Some(fr.finish(opts.progress));
-    }
     summary.keyframes = tracker.keyframes().len();
     summary.mean_ms = times.iter().sum::<f64>() / times.len().max(1) as f64;
     summary.median_ms = median(&times);
     summary.mean_wall_ms = wall.elapsed().as_secs_f64() * 1e3 / summary.frames.max(1) as f64;
+    // After the per-frame wall time: the end-of-run field work is timed on its own.
+    if let Some(fr) = field {
+        summary.field = Some(fr.finish(opts.progress));
+    }
     Ok(RunOutput {
         summary,
         poses,
