@@ -34,6 +34,12 @@ pub enum MotionProfile {
     /// Runs of normal motion broken by pauses (no motion for 8-15 frames) each followed by a jerk
     /// (4x the speed for 3-5 frames): the case that breaks constant-velocity trackers.
     PauseJerk,
+    /// Spin about the object's own model `z` axis (the symmetry axis of YCB cans and bottles) at
+    /// the nominal speed, that axis kept near world-up with a slow tilt (up to 30 degrees towards
+    /// or away from the camera, so the top comes into view and goes out of it) and a slow roll
+    /// (up to 15 degrees in the image plane): the case where geometry alone cannot see the
+    /// rotation and only texture can.
+    Spin,
 }
 
 impl std::str::FromStr for MotionProfile {
@@ -42,8 +48,9 @@ impl std::str::FromStr for MotionProfile {
         match s.to_ascii_lowercase().replace('_', "-").as_str() {
             "constant" => Ok(Self::Constant),
             "pause-jerk" | "pausejerk" => Ok(Self::PauseJerk),
+            "spin" => Ok(Self::Spin),
             o => Err(format!(
-                "unknown motion profile `{o}` (expected constant or pause-jerk)"
+                "unknown motion profile `{o}` (expected constant, pause-jerk or spin)"
             )),
         }
     }
@@ -54,6 +61,7 @@ impl std::fmt::Display for MotionProfile {
         f.write_str(match self {
             Self::Constant => "constant",
             Self::PauseJerk => "pause-jerk",
+            Self::Spin => "spin",
         })
     }
 }
@@ -61,7 +69,7 @@ impl std::fmt::Display for MotionProfile {
 /// Per-frame speed factors of a profile (1 = the nominal speed).
 pub fn speed_factors(profile: MotionProfile, frames: usize, rng: &mut ChaCha8Rng) -> Vec<f64> {
     match profile {
-        MotionProfile::Constant => vec![1.0; frames],
+        MotionProfile::Constant | MotionProfile::Spin => vec![1.0; frames],
         MotionProfile::PauseJerk => {
             let mut f = Vec::with_capacity(frames);
             while f.len() < frames {
@@ -316,8 +324,24 @@ impl Scene {
             (0.0f64, rng.random_range(0.0..std::f64::consts::TAU), 1.0f64);
         let roll_sign = if rng.random::<bool>() { 1.0 } else { -1.0 };
         let mut turned = 0.0f64;
+        // Spin: R_cam_obj = R_cam_world * roll_z * tilt_x * R_world_obj * spin_z, where
+        // R_world_obj maps the model z axis to world up (y), model x to world x.
+        let r_world_obj_up = Mat3::from_columns(&[Vec3::x(), -Vec3::z(), Vec3::y()]);
+        let spin0: f64 = rng.random_range(0.0..std::f64::consts::TAU);
         let mut poses = Vec::with_capacity(p.frames);
         for (k, &f) in factors.iter().enumerate() {
+            if p.motion == MotionProfile::Spin {
+                let tau = turned;
+                let tilt = 30f64.to_radians() * (0.35 * tau + phases[0]).sin();
+                let roll = 15f64.to_radians() * (0.23 * tau + phases[1]).sin();
+                rot = so3::orthonormalize(
+                    &(t_cam_world.rotation
+                        * so3::exp(&(Vec3::z() * roll))
+                        * so3::exp(&(Vec3::x() * tilt))
+                        * r_world_obj_up
+                        * so3::exp(&(Vec3::z() * (spin0 + roll_sign * tau)))),
+                );
+            }
             // Translation follows the same clock as rotation (pauses pause both).
             let tau = turned;
             let off = Vec3::new(
@@ -329,6 +353,10 @@ impl Scene {
             poses.push(Se3::new(rot, c_cam - rot * object.centre));
             let ds = step * f;
             if ds <= 0.0 {
+                continue;
+            }
+            if p.motion == MotionProfile::Spin {
+                turned += ds;
                 continue;
             }
             // Advance the spiral target by arc length ds (bouncing at the poles)...

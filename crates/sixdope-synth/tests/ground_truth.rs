@@ -335,6 +335,45 @@ fn motion_covers_the_view_sphere_and_speed_is_as_asked() {
     assert!(steps.iter().filter(|&&x| (x - 12.0).abs() < 1e-6).count() > 20);
 }
 
+#[test]
+fn spin_turns_about_the_model_z_axis_with_a_slow_tilt() {
+    let cfg = SynthConfig {
+        frames: 300,
+        speed_deg: 3.0,
+        noise: NoiseLevel::None,
+        motion: "spin".parse().unwrap(),
+        ..Default::default()
+    };
+    assert_eq!(cfg.motion.to_string(), "spin");
+    let s = Synthesizer::new(&cfg).unwrap();
+    // World up in the camera frame.
+    let up_cam = s.scene().t_cam_world.rotation * sixdope_geom::Vec3::y();
+    let (mut spin, mut max_tilt, mut min_tilt) = (0.0f64, 0.0f64, 90.0f64);
+    for i in 1..300 {
+        let (a, b) = (*s.pose(i - 1).unwrap().se3(), *s.pose(i).unwrap().se3());
+        // Relative rotation in the object frame: mostly about model z.
+        let rel = a.rotation.transpose() * b.rotation;
+        let w = sixdope_geom::so3::log(&rel);
+        assert!(
+            w.norm().to_degrees() < 3.6,
+            "frame {i}: step {}",
+            w.norm().to_degrees()
+        );
+        assert!(w.z.abs().to_degrees() > 2.4, "frame {i}: spin {w:?}");
+        spin += w.z.abs().to_degrees();
+        let axis = b.rotation * sixdope_geom::Vec3::z();
+        let tilt = axis.dot(&up_cam).clamp(-1.0, 1.0).acos().to_degrees();
+        max_tilt = max_tilt.max(tilt);
+        min_tilt = min_tilt.min(tilt);
+    }
+    println!("spin {spin:.0} deg, tilt {min_tilt:.1}..{max_tilt:.1} deg");
+    assert!(spin > 850.0 && spin < 910.0, "spin {spin}");
+    assert!(
+        max_tilt < 35.0 && max_tilt > 15.0,
+        "tilt {min_tilt}..{max_tilt}"
+    );
+}
+
 fn read_dir_bytes(dir: &std::path::Path) -> Vec<(String, Vec<u8>)> {
     let mut out = Vec::new();
     for sub in ["", "rgb", "depth", "masks", "annotated_poses"] {

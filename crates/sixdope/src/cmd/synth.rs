@@ -83,7 +83,7 @@ pub struct Args {
     /// Image height, pixels.
     #[arg(long, default_value_t = 480, value_parser = clap::value_parser!(u64).range(16..=8192))]
     pub height: u64,
-    /// Speed profile: constant or pause-jerk.
+    /// Motion profile: constant, pause-jerk or spin (about the model z axis, with a slow tilt).
     #[arg(long, default_value = "constant")]
     pub motion: MotionProfile,
     /// Frames A:B (A included, B excluded) during which a hand hides the object completely.
