@@ -62,6 +62,16 @@ pub struct TrackerConfig {
     /// Put the previous frame in the pose graph as a fixed node (frame-to-frame odometry term);
     /// otherwise it only seeds the initial estimate.
     pub prev_in_graph: bool,
+    /// After lost frames, also accept a pose found by dense alignment alone from the last good
+    /// pose (no keyframe matched by features). Off by default: for a surface of revolution (a
+    /// can) dense geometry fits any rotation about the axis, so a dense-only re-localization
+    /// locks in a wrong spin; the tracker stays lost until features agree with a keyframe.
+    pub reloc_dense_only: bool,
+    /// While lost, the pose is predicted by the last frame-to-frame motion (constant velocity,
+    /// left increment of `T_obj_cam`) for at most this many frames; that prediction orders the
+    /// keyframes tried and, within this many lost frames, seeds a dense-only re-localization
+    /// (which must then reach `keyframe_min_support`). 0 turns the prediction off.
+    pub lost_predict_frames: usize,
 }
 
 impl Default for TrackerConfig {
@@ -84,6 +94,8 @@ impl Default for TrackerConfig {
             keyframe_min_inliers: 12,
             prev_in_graph: true,
             guided_radius: 25.0,
+            reloc_dense_only: false,
+            lost_predict_frames: 12,
         }
     }
 }
@@ -167,6 +179,10 @@ pub struct Tracker {
     /// `T_obj_cam` of the last good frame.
     last_good: Option<Se3>,
     lost: bool,
+    /// Last frame-to-frame motion `T_k T_{k-1}^{-1}` of `T_obj_cam` (cleared at a loss's end).
+    velocity: Option<Se3>,
+    /// Frames lost since the last good one.
+    lost_frames: usize,
     /// Keyframe-keyframe feature matches found when keyframes were added: `(id_a, id_b, pairs)`.
     kf_edges: Vec<KeyframeEdge>,
 }
@@ -181,6 +197,8 @@ impl Tracker {
             prev: None,
             last_good: None,
             lost: false,
+            velocity: None,
+            lost_frames: 0,
             kf_edges: Vec::new(),
         }
     }
@@ -218,7 +236,23 @@ impl Tracker {
         Ok(())
     }
 
+    /// While lost: the last good pose moved on by the last velocity for the frames lost so far
+    /// (at most `lost_predict_frames`, `None` beyond that or without a velocity).
+    fn predicted_while_lost(&self) -> Option<Se3> {
+        let (last, vel) = (self.last_good?, self.velocity?);
+        let n = self.lost_frames + 1;
+        if n > self.cfg.lost_predict_frames {
+            return None;
+        }
+        let mut p = last;
+        for _ in 0..n {
+            p = vel * p;
+        }
+        Some(p)
+    }
+
     fn lost(&mut self, t0: Instant, reason: String) -> TrackResult {
+        self.lost_frames += 1;
         self.lost = true;
         self.prev = None;
         TrackResult {
@@ -290,8 +324,13 @@ impl Tracker {
                 ));
             }
         }
+        let pose_pred = if was_lost {
+            self.predicted_while_lost()
+        } else {
+            None
+        };
         if init.is_none() {
-            let guess = self.last_good.unwrap_or_default();
+            let guess = pose_pred.or(self.last_good).unwrap_or_default();
             let (cands, min_inl): (Vec<usize>, usize) = if was_lost {
                 let mut c = self.pool.by_viewpoint(&guess);
                 c.truncate(self.cfg.reloc_max_keyframes);
@@ -323,9 +362,16 @@ impl Tracker {
             Some(x) => x,
             None => match (&self.prev, was_lost, self.last_good) {
                 (Some((_, p)), false, _) => (*p, 0, None),
-                (_, true, Some(p)) => {
+                (_, true, Some(p)) if self.cfg.reloc_dense_only => {
                     min_support = self.cfg.keyframe_min_support;
-                    (p, 0, None)
+                    (pose_pred.unwrap_or(p), 0, None)
+                }
+                (_, true, _) if pose_pred.is_some() => {
+                    min_support = self.cfg.keyframe_min_support;
+                    (pose_pred.unwrap_or_default(), 0, None)
+                }
+                (_, true, _) => {
+                    return self.lost(t0, "no keyframe matched by features".into());
                 }
                 _ => return self.lost(t0, "no keyframe matched".into()),
             },
@@ -485,6 +531,11 @@ impl Tracker {
         }
         let nfeat = obs.features.len();
         let keyframes_used = sel.iter().map(|&k| self.pool.keyframes[k].id).collect();
+        self.velocity = match (self.last_good, was_lost) {
+            (Some(last), false) => Some(pose * last.inverse()),
+            _ => None,
+        };
+        self.lost_frames = 0;
         self.prev = Some((obs, pose));
         self.last_good = Some(pose);
         self.lost = false;
