@@ -329,3 +329,83 @@ fn mustard0_meets_the_accuracy_targets() {
     let add: f64 = add_line.split_whitespace().nth(5).unwrap().parse().unwrap();
     assert!(adds_auc(&r.stdout) >= 95.0 && add >= 90.0, "{}", r.stdout);
 }
+
+#[test]
+fn the_object_field_writes_splats_and_a_mesh_and_no_field_writes_neither() {
+    let tmp = tempfile::tempdir().unwrap();
+    let seq = tmp.path().join("seq");
+    synth(&seq, 24);
+    let out = tmp.path().join("field");
+    let r = track(&seq, &out, &["--save-every-round"]);
+    assert!(r.ok, "{}\n{}", r.stdout, r.stderr);
+    let f = &r.summary["field"];
+    assert!(f["rounds"].as_u64().unwrap() >= 1, "{f}");
+    let splats = f["splats"].as_u64().unwrap();
+    assert!(splats > 0, "{f}");
+    assert!(f["mesh_vertices"].as_u64().unwrap() > 0, "{f}");
+    let ply = sixdope_io::gaussian_ply::read_gaussian_ply(&out.join("gaussians.ply")).unwrap();
+    assert_eq!(ply.positions.len() as u64, splats);
+    let mesh = sixdope_io::mesh::read_mesh(&out.join("mesh.ply")).unwrap();
+    assert!(!mesh.faces.is_empty());
+    assert!(out.join("rounds").read_dir().unwrap().count() >= 1);
+
+    let out2 = tmp.path().join("nofield");
+    let r2 = track(&seq, &out2, &["--no-field"]);
+    assert!(r2.ok, "{}\n{}", r2.stdout, r2.stderr);
+    assert!(r2.summary["field"].is_null());
+    assert!(!out2.join("gaussians.ply").exists());
+    assert!(!out2.join("mesh.ply").exists());
+}
+
+#[test]
+fn realtime_mode_counts_processed_and_dropped_frames() {
+    let tmp = tempfile::tempdir().unwrap();
+    let seq = tmp.path().join("seq");
+    synth(&seq, 12);
+    // Far faster than the tracker: most frames are dropped, every released one is accounted for.
+    let out = tmp.path().join("fast");
+    let r = track(&seq, &out, &["--no-field", "--realtime", "2000"]);
+    assert!(r.ok, "{}\n{}", r.stdout, r.stderr);
+    let rt = &r.summary["realtime"];
+    let processed = rt["processed"].as_u64().unwrap();
+    let dropped = rt["dropped"].as_u64().unwrap();
+    assert_eq!(processed + dropped, 12, "{rt}");
+    assert!(dropped > 0, "{rt}");
+    assert_eq!(r.log.len() as u64, processed);
+    assert_eq!(r.summary["frames"].as_u64().unwrap(), processed);
+    assert!(rt["mean_latency_ms"].as_f64().unwrap() > 0.0);
+    // Slow enough for the tracker: every frame is processed.
+    let out2 = tmp.path().join("slow");
+    let r2 = track(
+        &seq,
+        &out2,
+        &["--no-field", "--realtime", "4", "--end", "6"],
+    );
+    assert!(r2.ok, "{}\n{}", r2.stdout, r2.stderr);
+    let rt2 = &r2.summary["realtime"];
+    assert_eq!(rt2["processed"], 6, "{rt2}");
+    assert_eq!(rt2["dropped"], 0, "{rt2}");
+    let hz = rt2["effective_hz"].as_f64().unwrap();
+    assert!(hz > 2.0 && hz < 6.0, "{rt2}");
+}
+
+#[cfg(not(feature = "rerun"))]
+#[test]
+fn rerun_flags_say_the_feature_is_missing() {
+    let tmp = tempfile::tempdir().unwrap();
+    let seq = tmp.path().join("seq");
+    synth(&seq, 2);
+    let out = tmp.path().join("out");
+    let rrd = tmp.path().join("run.rrd");
+    let r = track(
+        &seq,
+        &out,
+        &["--no-field", "--rerun", rrd.to_str().unwrap()],
+    );
+    assert!(!r.ok);
+    assert!(
+        r.stderr.contains("built without the rerun feature"),
+        "{}",
+        r.stderr
+    );
+}

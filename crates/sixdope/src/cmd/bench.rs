@@ -223,6 +223,7 @@ fn run_entry(e: &SuiteEntry, base: &Path, out_root: &Path, args: &Args) -> anyho
         progress: !args.quiet,
         field: None,
         rerun: None,
+        realtime: None,
     };
     let run = track_sequence(seq, &opts, &out)?;
     let (mut add, mut adds) = (None, None);

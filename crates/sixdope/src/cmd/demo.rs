@@ -96,6 +96,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         progress: !args.quiet,
         field: args.field.options(),
         rerun: None,
+        realtime: None,
     };
     let mut run = track_sequence(Box::new(seq), &opts, &out)?;
     let s = &mut run.summary;

@@ -64,6 +64,10 @@ pub struct Args {
     /// Stream the run to a running rerun viewer at HOST:PORT (needs `--features rerun`).
     #[arg(long, value_name = "HOST:PORT", conflicts_with = "rerun")]
     pub rerun_addr: Option<String>,
+    /// Release the frames at FPS frames per wall-clock second as a camera would: the tracker
+    /// always takes the newest frame and the others are dropped (figures in `summary.json`).
+    #[arg(long, value_name = "FPS")]
+    pub realtime: Option<f64>,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -181,6 +185,8 @@ pub struct Summary {
     pub adds_auc: Option<f64>,
     /// The object field's work, when it ran.
     pub field: Option<FieldSummary>,
+    /// Real-time figures of a `--realtime FPS` run.
+    pub realtime: Option<RealtimeSummary>,
 }
 
 /// Opens the sequence named by `args`.
@@ -250,6 +256,28 @@ pub struct RunOptions {
     pub field: Option<FieldOptions>,
     /// Where to log the run for the rerun viewer (`None`: nowhere).
     pub rerun: Option<RerunTarget>,
+    /// Release frames at this rate (frames per second) as a camera would; the tracker takes the
+    /// newest and the rest are dropped (`None`: every frame, as fast as it goes).
+    pub realtime: Option<f64>,
+}
+
+/// What a `--realtime FPS` run kept up with, as written to `summary.json`.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct RealtimeSummary {
+    /// Release rate asked for, frames per second.
+    pub fps: f64,
+    /// Frames released by the simulated camera.
+    pub released: usize,
+    /// Frames the tracker processed.
+    pub processed: usize,
+    /// Frames dropped because newer ones had arrived.
+    pub dropped: usize,
+    /// Frames processed per wall-clock second.
+    pub effective_hz: f64,
+    /// Mean time from a frame's release to its pose, milliseconds.
+    pub mean_latency_ms: f64,
+    /// Median of the same, milliseconds.
+    pub median_latency_ms: f64,
 }
 
 /// Where `--rerun` / `--rerun-addr` send the run.
@@ -389,8 +417,9 @@ pub struct RunOutput {
     pub poses: Vec<(String, ObjectInCamera)>,
     /// `(stem, GT T_cam_obj)` where the sequence has it.
     pub gt: Vec<(String, ObjectInCamera)>,
-    /// The sequence, handed back for the report's contact sheet.
-    pub seq: Box<dyn Sequence>,
+    /// The sequence, handed back for the report's contact sheet (`None` in real-time mode, where
+    /// the source kept it).
+    pub seq: Option<Box<dyn Sequence>>,
 }
 
 /// The object field running beside the tracker during one run.
@@ -574,6 +603,20 @@ impl FieldRun {
             }
         };
         self.summary.final_round_s = t0.elapsed().as_secs_f64();
+        if self.opts.save_every_round && field.rounds() > self.summary.rounds {
+            // The final round (its event went with the worker): round numbers start at 1.
+            let dir = self.out.join("rounds");
+            let path = dir.join(format!("gaussians_{}.ply", field.rounds()));
+            if let Err(e) = std::fs::create_dir_all(&dir)
+                .map_err(anyhow::Error::from)
+                .and_then(|()| {
+                    sixdope_io::gaussian_ply::write_gaussian_ply(&path, &field.export_ply())
+                        .map_err(anyhow::Error::from)
+                })
+            {
+                self.warn(&bar, format!("cannot write {}: {e}", path.display()));
+            }
+        }
         self.summary.rounds = field.rounds();
         self.summary.splats = field.model().len();
         if field.model().is_empty() {
@@ -688,6 +731,7 @@ pub fn track_sequence(
         add_auc: None,
         adds_auc: None,
         field: None,
+        realtime: None,
     };
     let mut rerun = RerunSink::open(opts.rerun.as_ref())?;
     let mut field = opts
@@ -698,20 +742,57 @@ pub fn track_sequence(
     let mut poses = Vec::new();
     let mut gt = Vec::new();
     let wall = Instant::now();
-    // Decode ahead on a second thread while the tracker works.
+    // Decode ahead on a second thread while the tracker works; in real-time mode the thread
+    // takes the newest released frame only when the tracker asks for one.
     let (tx, rx) = mpsc::sync_channel(3);
+    let (req_tx, req_rx) = mpsc::channel::<()>();
     let indices = opts.indices.clone();
-    let result: anyhow::Result<Box<dyn Sequence>> = std::thread::scope(|s| {
-        let decoder = s.spawn(move || {
-            for (k, &i) in indices.iter().enumerate() {
-                if tx.send((k, seq.frame(i))).is_err() {
+    let realtime = opts.realtime;
+    let mut rt_source_counts = (0usize, 0usize);
+    let mut latencies = Vec::new();
+    let result: anyhow::Result<Option<Box<dyn Sequence>>> = std::thread::scope(|s| {
+        let decoder = s.spawn(move || -> anyhow::Result<Option<Box<dyn Sequence>>> {
+            let Some(fps) = realtime else {
+                for (k, &i) in indices.iter().enumerate() {
+                    if tx.send((k, seq.frame(i), None)).is_err() {
+                        break;
+                    }
+                }
+                return Ok(Some(seq));
+            };
+            let n_frames = indices.len();
+            let pos: std::collections::HashMap<usize, usize> =
+                indices.iter().enumerate().map(|(k, &i)| (i, k)).collect();
+            let mut src = sixdope_io::source::RealtimeSource::new(seq, indices, fps)?;
+            use sixdope_io::source::Source as _;
+            let mut last_k = 0usize;
+            for () in req_rx {
+                let Some(r) = src.next_frame() else { break };
+                let item = match r {
+                    Ok(sf) => {
+                        let k = pos.get(&sf.frame.index).copied().unwrap_or(last_k);
+                        last_k = k + 1;
+                        (
+                            k,
+                            Ok(sf.frame),
+                            Some((sf.captured, src.released(), src.dropped())),
+                        )
+                    }
+                    Err(e) => (last_k.min(n_frames.saturating_sub(1)), Err(e), None),
+                };
+                if tx.send(item).is_err() {
                     break;
                 }
             }
-            seq
+            Ok(None)
         });
         let mut first = true;
-        for (k, frame) in rx {
+        loop {
+            let _ = req_tx.send(());
+            let Ok((k, frame, rt)) = rx.recv() else { break };
+            if let Some((_, released, dropped)) = rt {
+                rt_source_counts = (released, dropped);
+            }
             let stem = stems[k].clone();
             let (res, status_str) = match frame {
                 Ok(f) => {
@@ -823,11 +904,15 @@ pub fn track_sequence(
                 tracker.keyframes().len(),
                 times.iter().sum::<f64>() / times.len().max(1) as f64
             ));
+            if let Some((captured, _, _)) = rt {
+                latencies.push(captured.elapsed().as_secs_f64() * 1e3);
+            }
             bar.inc(1);
         }
+        drop(req_tx);
         decoder
             .join()
-            .map_err(|_| anyhow::anyhow!("the frame decoding thread panicked"))
+            .map_err(|_| anyhow::anyhow!("the frame decoding thread panicked"))?
     });
     let seq = result?;
     bar.finish_and_clear();
@@ -835,6 +920,19 @@ pub fn track_sequence(
     summary.mean_ms = times.iter().sum::<f64>() / times.len().max(1) as f64;
     summary.median_ms = median(&times);
     summary.mean_wall_ms = wall.elapsed().as_secs_f64() * 1e3 / summary.frames.max(1) as f64;
+    if let Some(fps) = opts.realtime {
+        let secs = wall.elapsed().as_secs_f64();
+        let processed = latencies.len();
+        summary.realtime = Some(RealtimeSummary {
+            fps,
+            released: rt_source_counts.0,
+            processed,
+            dropped: rt_source_counts.1,
+            effective_hz: processed as f64 / secs.max(1e-9),
+            mean_latency_ms: latencies.iter().sum::<f64>() / processed.max(1) as f64,
+            median_latency_ms: median(&latencies),
+        });
+    }
     // After the per-frame wall time: the end-of-run field work is timed on its own.
     if let Some(fr) = field {
         summary.field = Some(fr.finish(opts.progress));
@@ -903,7 +1001,7 @@ pub fn evaluate(
 pub fn report(out: &Path, run: &RunOutput, evaluation: Option<&sixdope_eval::PoseReport>) {
     let inputs = crate::report::ReportInputs {
         out_dir: out,
-        sequence: Some(run.seq.as_ref()),
+        sequence: run.seq.as_deref(),
         ground_truth: if run.gt.is_empty() {
             None
         } else {
@@ -948,6 +1046,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             (None, Some(a)) => Some(RerunTarget::Addr(a.clone())),
             (None, None) => None,
         },
+        realtime: args.realtime,
     };
     let model = match &args.eval {
         Some(p) => Some(load_model_points(p)?),
@@ -996,7 +1095,22 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     write_summary(&args.out, s)?;
     println!("poses in {}", args.out.join("poses").display());
+    if let Some(r) = &s.realtime {
+        println!(
+            "realtime {} fps: {} of {} released frames processed ({} dropped), {:.1} Hz effective, latency {:.0} ms mean ({:.0} median)",
+            r.fps,
+            r.processed,
+            r.released,
+            r.dropped,
+            r.effective_hz,
+            r.mean_latency_ms,
+            r.median_latency_ms
+        );
+    }
     if !args.no_report {
+        if out.seq.is_none() {
+            out.seq = open(&args).ok();
+        }
         report(&args.out, &out, evaluation.as_ref());
     }
     Ok(())
