@@ -3,6 +3,14 @@
 //! `OUT/track.jsonl` (one line per frame, flushed per line) and `OUT/summary.json`. With
 //! `--eval MODEL` (points `.xyz` or a mesh), or when the sequence has ground truth and a model is
 //! found next to it, ADD / ADD-S AUCs are printed at the end.
+//!
+//! By default the Gaussian object field (`sixdope_track::field`) runs in its own thread beside the
+//! tracker: it gets every new keyframe, and the keyframe poses it refines are handed back to the
+//! tracker (held fixed in its pose graph); the tracker never waits for it (`--sync` makes it wait,
+//! `--no-field` turns it off). At the end it writes `OUT/gaussians.ply` (splats, object frame) and
+//! `OUT/mesh.ply` (TSDF fusion of its rendered depth at the keyframes). Every run ends with the
+//! self-contained `OUT/report.html` (`--no-report` skips it). `--realtime FPS` releases the
+//! frames at a wall-clock rate and the tracker takes the newest one, dropping the rest.
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
