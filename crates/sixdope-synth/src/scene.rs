@@ -327,7 +327,13 @@ impl Scene {
         // Spin: R_cam_obj = R_cam_world * roll_z * tilt_x * R_world_obj * spin_z, where
         // R_world_obj maps the model z axis to world up (y), model x to world x.
         let r_world_obj_up = Mat3::from_columns(&[Vec3::x(), -Vec3::z(), Vec3::y()]);
-        let spin0: f64 = rng.random_range(0.0..std::f64::consts::TAU);
+        // Drawn only for spin, so that the other profiles' random streams (and so their
+        // occluders) are unchanged.
+        let spin0: f64 = if p.motion == MotionProfile::Spin {
+            rng.random_range(0.0..std::f64::consts::TAU)
+        } else {
+            0.0
+        };
         let mut poses = Vec::with_capacity(p.frames);
         for (k, &f) in factors.iter().enumerate() {
             if p.motion == MotionProfile::Spin {
