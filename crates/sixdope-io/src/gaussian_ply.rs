@@ -12,6 +12,7 @@
 use std::path::Path;
 
 use crate::error::IoError;
+use crate::mesh::ply::Scalar;
 
 /// Properties written, in this order (all float32).
 pub const PROPERTIES: [&str; 16] = [
@@ -126,43 +127,6 @@ pub fn read_gaussian_ply(path: &Path) -> Result<GaussianPlyData, IoError> {
     decode_gaussian_ply(&bytes).map_err(|r| IoError::malformed(path, r))
 }
 
-#[derive(Clone, Copy)]
-enum Scalar {
-    I8,
-    U8,
-    I16,
-    U16,
-    I32,
-    U32,
-    F32,
-    F64,
-}
-
-impl Scalar {
-    fn parse(s: &str) -> Option<Self> {
-        Some(match s {
-            "char" | "int8" => Scalar::I8,
-            "uchar" | "uint8" => Scalar::U8,
-            "short" | "int16" => Scalar::I16,
-            "ushort" | "uint16" => Scalar::U16,
-            "int" | "int32" => Scalar::I32,
-            "uint" | "uint32" => Scalar::U32,
-            "float" | "float32" => Scalar::F32,
-            "double" | "float64" => Scalar::F64,
-            _ => return None,
-        })
-    }
-
-    fn size(self) -> usize {
-        match self {
-            Scalar::I8 | Scalar::U8 => 1,
-            Scalar::I16 | Scalar::U16 => 2,
-            Scalar::I32 | Scalar::U32 | Scalar::F32 => 4,
-            Scalar::F64 => 8,
-        }
-    }
-}
-
 /// Decodes the bytes of a Gaussian PLY file; the error says what is wrong (without the path).
 pub fn decode_gaussian_ply(bytes: &[u8]) -> Result<GaussianPlyData, String> {
     const END: &[u8] = b"end_header";
@@ -254,19 +218,8 @@ pub fn decode_gaussian_ply(bytes: &[u8]) -> Result<GaussianPlyData, String> {
         ));
     }
     let data = &bytes[body..body + need];
-    let read = |rec: &[u8], off: usize, ty: Scalar| -> f64 {
-        let b = &rec[off..off + ty.size()];
-        match ty {
-            Scalar::I8 => b[0] as i8 as f64,
-            Scalar::U8 => b[0] as f64,
-            Scalar::I16 => i16::from_le_bytes([b[0], b[1]]) as f64,
-            Scalar::U16 => u16::from_le_bytes([b[0], b[1]]) as f64,
-            Scalar::I32 => i32::from_le_bytes([b[0], b[1], b[2], b[3]]) as f64,
-            Scalar::U32 => u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as f64,
-            Scalar::F32 => f32::from_le_bytes([b[0], b[1], b[2], b[3]]) as f64,
-            Scalar::F64 => f64::from_le_bytes([b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]]),
-        }
-    };
+    let read =
+        |rec: &[u8], off: usize, ty: Scalar| -> f64 { ty.decode_le(&rec[off..off + ty.size()]) };
     let mut out = GaussianPlyData {
         positions: Vec::with_capacity(n),
         normals: Vec::with_capacity(n),

@@ -11,8 +11,9 @@ use sixdope_geom::{TriMesh, Vec3};
 use super::{colour_channel, validated};
 use crate::IoError;
 
+/// A PLY scalar property type (shared with the Gaussian PLY reader).
 #[derive(Debug, Clone, Copy, PartialEq)]
-enum Scalar {
+pub(crate) enum Scalar {
     I8,
     U8,
     I16,
@@ -24,7 +25,8 @@ enum Scalar {
 }
 
 impl Scalar {
-    fn parse(s: &str) -> Option<Self> {
+    /// The type named in a `property` header line (`float`, `uchar`, `int32`, ...).
+    pub(crate) fn parse(s: &str) -> Option<Self> {
         Some(match s {
             "char" | "int8" => Scalar::I8,
             "uchar" | "uint8" => Scalar::U8,
@@ -37,7 +39,8 @@ impl Scalar {
             _ => return None,
         })
     }
-    fn size(self) -> usize {
+    /// Bytes of one value in a binary body.
+    pub(crate) fn size(self) -> usize {
         match self {
             Scalar::I8 | Scalar::U8 => 1,
             Scalar::I16 | Scalar::U16 => 2,
@@ -47,6 +50,19 @@ impl Scalar {
     }
     fn is_float(self) -> bool {
         matches!(self, Scalar::F32 | Scalar::F64)
+    }
+    /// Decodes one little-endian value from the first [`Scalar::size`] bytes of `b`.
+    pub(crate) fn decode_le(self, b: &[u8]) -> f64 {
+        match self {
+            Scalar::I8 => b[0] as i8 as f64,
+            Scalar::U8 => b[0] as f64,
+            Scalar::I16 => i16::from_le_bytes([b[0], b[1]]) as f64,
+            Scalar::U16 => u16::from_le_bytes([b[0], b[1]]) as f64,
+            Scalar::I32 => i32::from_le_bytes([b[0], b[1], b[2], b[3]]) as f64,
+            Scalar::U32 => u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as f64,
+            Scalar::F32 => f32::from_le_bytes([b[0], b[1], b[2], b[3]]) as f64,
+            Scalar::F64 => f64::from_le_bytes([b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]]),
+        }
     }
 }
 
@@ -110,16 +126,7 @@ impl Body<'_> {
         if self.enc == Encoding::Be {
             a[..n].reverse();
         }
-        Ok(match ty {
-            Scalar::I8 => a[0] as i8 as f64,
-            Scalar::U8 => a[0] as f64,
-            Scalar::I16 => i16::from_le_bytes([a[0], a[1]]) as f64,
-            Scalar::U16 => u16::from_le_bytes([a[0], a[1]]) as f64,
-            Scalar::I32 => i32::from_le_bytes([a[0], a[1], a[2], a[3]]) as f64,
-            Scalar::U32 => u32::from_le_bytes([a[0], a[1], a[2], a[3]]) as f64,
-            Scalar::F32 => f32::from_le_bytes([a[0], a[1], a[2], a[3]]) as f64,
-            Scalar::F64 => f64::from_le_bytes(a),
-        })
+        Ok(ty.decode_le(&a))
     }
 }
 
