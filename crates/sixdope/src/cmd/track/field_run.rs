@@ -1,0 +1,264 @@
+//! The object field's side of a `sixdope track` run: keyframes handed to the
+//! `FieldWorker`, refined poses handed back to the tracker, and the final exports
+//! (`OUT/gaussians.ply`, `OUT/mesh.ply` by TSDF fusion of rendered keyframe depth).
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use sixdope_geom::{ObjectInCamera, Vec3};
+use sixdope_track::Tracker;
+use sixdope_track::field::{FieldEvent, FieldWorker, KeyframeInput};
+
+use super::{FieldOptions, FieldSummary};
+
+/// The object field running beside the tracker during one run.
+pub(super) struct FieldRun {
+    opts: FieldOptions,
+    worker: Option<FieldWorker>,
+    out: PathBuf,
+    start: Instant,
+    summary: FieldSummary,
+    /// Keyframes sent since the last synchronous round.
+    since_round: usize,
+}
+
+impl FieldRun {
+    pub(super) fn new(opts: FieldOptions, out: &Path, start: Instant) -> Self {
+        let worker = FieldWorker::spawn(opts.config.clone(), opts.worker.clone());
+        Self {
+            opts,
+            worker: Some(worker),
+            out: out.to_path_buf(),
+            start,
+            summary: FieldSummary::default(),
+            since_round: 0,
+        }
+    }
+
+    pub(super) fn warn(&mut self, bar: &indicatif::ProgressBar, msg: String) {
+        bar.suspend(|| eprintln!("warning: object field: {msg}"));
+        if self.summary.warnings.len() < 50 {
+            self.summary.warnings.push(msg);
+        }
+    }
+
+    /// Hands the tracker's new keyframe `id` (the frame just processed) to the field.
+    pub(super) fn send_keyframe(
+        &mut self,
+        tracker: &Tracker,
+        id: usize,
+        f: &sixdope_io::sequence::Frame,
+        mask: Option<&sixdope_geom::Image<bool>>,
+        pose: &ObjectInCamera,
+    ) {
+        let Some(worker) = &self.worker else { return };
+        let Some(mask) = mask else {
+            // First-mask-only runs have no observed mask for later keyframes.
+            return;
+        };
+        if !tracker.keyframes().iter().any(|k| k.id == id) {
+            return;
+        }
+        let kf = KeyframeInput {
+            id,
+            rgb: f.rgb.clone(),
+            depth: f.depth.clone(),
+            mask: mask.clone(),
+            camera: f.camera,
+            t_cam_obj: *pose.se3(),
+        };
+        match worker.add_keyframe(kf) {
+            Ok(()) => {
+                self.summary.keyframes_sent += 1;
+                self.since_round += 1;
+            }
+            Err(e) => {
+                self.worker = None;
+                self.warn(
+                    &indicatif::ProgressBar::hidden(),
+                    format!("{e}; field stopped"),
+                );
+                return;
+            }
+        }
+        // Keyframe poses the tracker's graph moved since they were sent.
+        if tracker.config().optimize_keyframes {
+            for k in tracker
+                .keyframes()
+                .iter()
+                .filter(|k| !k.fixed && k.id != id)
+            {
+                let t_cam_obj = k.pose.inverse();
+                let _ = worker.set_keyframe_pose(k.id, t_cam_obj);
+            }
+        }
+    }
+
+    /// Synchronous round when due, then hands every refined keyframe pose to the tracker.
+    /// Returns the newest model when a round finished since the last call.
+    pub(super) fn update(
+        &mut self,
+        tracker: &mut Tracker,
+        bar: &indicatif::ProgressBar,
+    ) -> Option<std::sync::Arc<sixdope_splat::SplatModel>> {
+        let worker = self.worker.as_ref()?;
+        if self.opts.worker.manual
+            && self.since_round >= self.opts.worker.round_every_keyframes.max(1)
+            && self.summary.keyframes_sent >= self.opts.worker.min_keyframes
+        {
+            self.since_round = 0;
+            // The report also arrives as an event, handled below.
+            if let Err(e) = worker.run_round_now() {
+                self.summary.rounds_dropped += 1;
+                let msg = format!("synchronous round: {e}");
+                self.warn(bar, msg);
+            }
+        }
+        let worker = self.worker.as_ref()?;
+        let events = worker.poll();
+        let mut newest = None;
+        for ev in events {
+            match ev {
+                FieldEvent::Round { report, model } => {
+                    self.summary.rounds += 1;
+                    self.summary.splats = model.len();
+                    if self.summary.first_round_s.is_none() {
+                        self.summary.first_round_s = Some(report.duration.as_secs_f64());
+                        self.summary.first_round_done_at_s =
+                            Some(self.start.elapsed().as_secs_f64());
+                    }
+                    for (id, p) in &report.poses {
+                        // Keyframes the tracker dropped meanwhile are simply not found.
+                        if tracker
+                            .set_keyframe_pose(*id, ObjectInCamera::from_se3(*p), true)
+                            .is_ok()
+                        {
+                            self.summary.poses_applied += 1;
+                        }
+                    }
+                    if self.opts.save_every_round {
+                        let dir = self.out.join("rounds");
+                        let path = dir.join(format!("gaussians_{}.ply", report.round));
+                        let data = sixdope_track::field::export_ply(&model);
+                        if let Err(e) = std::fs::create_dir_all(&dir)
+                            .map_err(anyhow::Error::from)
+                            .and_then(|()| {
+                                sixdope_io::gaussian_ply::write_gaussian_ply(&path, &data)
+                                    .map_err(anyhow::Error::from)
+                            })
+                        {
+                            self.warn(bar, format!("cannot write {}: {e}", path.display()));
+                        }
+                    }
+                    newest = Some(model);
+                }
+                FieldEvent::RoundDropped { reason } => {
+                    if !self.opts.worker.manual {
+                        self.summary.rounds_dropped += 1;
+                    }
+                    if self.summary.warnings.len() < 50 {
+                        self.summary
+                            .warnings
+                            .push(format!("round dropped: {reason}"));
+                    }
+                }
+                FieldEvent::KeyframeSkipped { id, reason } => {
+                    if self.summary.warnings.len() < 50 {
+                        self.summary
+                            .warnings
+                            .push(format!("keyframe {id} skipped: {reason}"));
+                    }
+                }
+            }
+        }
+        newest
+    }
+
+    /// Final round, then `gaussians.ply` and `mesh.ply`. Every failure is a warning.
+    pub(super) fn finish(mut self, progress: bool) -> FieldSummary {
+        let t0 = Instant::now();
+        let bar = indicatif::ProgressBar::hidden();
+        let Some(worker) = self.worker.take() else {
+            return self.summary;
+        };
+        if progress {
+            eprintln!("object field: final round and exports...");
+        }
+        let field = match worker.finish(true) {
+            Ok(f) => f,
+            Err(e) => {
+                self.warn(&bar, format!("{e}"));
+                return self.summary;
+            }
+        };
+        self.summary.final_round_s = t0.elapsed().as_secs_f64();
+        if self.opts.save_every_round && field.rounds() > self.summary.rounds {
+            // The final round (its event went with the worker): round numbers start at 1.
+            let dir = self.out.join("rounds");
+            let path = dir.join(format!("gaussians_{}.ply", field.rounds()));
+            if let Err(e) = std::fs::create_dir_all(&dir)
+                .map_err(anyhow::Error::from)
+                .and_then(|()| {
+                    sixdope_io::gaussian_ply::write_gaussian_ply(&path, &field.export_ply())
+                        .map_err(anyhow::Error::from)
+                })
+            {
+                self.warn(&bar, format!("cannot write {}: {e}", path.display()));
+            }
+        }
+        self.summary.rounds = field.rounds();
+        self.summary.splats = field.model().len();
+        if field.model().is_empty() {
+            self.warn(
+                &bar,
+                "no splats: gaussians.ply and mesh.ply not written".into(),
+            );
+            self.summary.finish_s = t0.elapsed().as_secs_f64();
+            return self.summary;
+        }
+        let ply = self.out.join("gaussians.ply");
+        if let Err(e) = sixdope_io::gaussian_ply::write_gaussian_ply(&ply, &field.export_ply()) {
+            self.warn(&bar, format!("{e}"));
+        }
+        let t_mesh = Instant::now();
+        let fused = fuse_mesh(&field);
+        self.summary.mesh_s = t_mesh.elapsed().as_secs_f64();
+        match fused {
+            Ok(mesh) if !mesh.vertices.is_empty() => {
+                let path = self.out.join("mesh.ply");
+                match sixdope_io::mesh::write_ply(&path, &mesh) {
+                    Ok(()) => self.summary.mesh_vertices = mesh.vertices.len(),
+                    Err(e) => self.warn(&bar, format!("{e}")),
+                }
+            }
+            Ok(_) => self.warn(&bar, "TSDF fusion gave an empty mesh".into()),
+            Err(e) => self.warn(&bar, format!("mesh: {e:#}")),
+        }
+        self.summary.finish_s = t0.elapsed().as_secs_f64();
+        self.summary
+    }
+}
+
+/// TSDF fusion of the field's rendered depth at every keyframe viewpoint (object frame), then
+/// marching cubes: the mesh of `OUT/mesh.ply`, with vertex colours from the keyframes' RGB.
+fn fuse_mesh(field: &sixdope_track::field::ObjectField) -> anyhow::Result<sixdope_geom::TriMesh> {
+    let (centre, radius) = field.bounds();
+    anyhow::ensure!(
+        radius.is_finite() && radius > 0.0 && centre.iter().all(|c| c.is_finite()),
+        "bad object bounds (centre {centre:?}, radius {radius} m)"
+    );
+    let half = Vec3::repeat(radius * 1.2);
+    let voxel = (radius / 64.0).clamp(0.0015, 0.004);
+    let mut vol = sixdope_eval::TsdfVolume::new(centre - half, centre + half, voxel, 3.0 * voxel)?;
+    for kf in field.keyframe_depths()? {
+        let mask = kf.depth.map(|d| *d > 0.0);
+        vol.integrate(
+            &kf.depth,
+            Some(&kf.rgb),
+            Some(&mask),
+            &kf.camera,
+            &ObjectInCamera::from_se3(kf.t_cam_obj),
+        )?;
+    }
+    Ok(vol.extract_mesh())
+}
