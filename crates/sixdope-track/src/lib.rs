@@ -11,6 +11,7 @@
 pub mod features;
 pub mod field;
 pub mod keyframes;
+pub mod mask;
 pub mod observation;
 pub mod posegraph;
 pub mod ransac;

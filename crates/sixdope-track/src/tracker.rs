@@ -284,7 +284,13 @@ impl Tracker {
         let mask = match frame.mask {
             Some(m) => m,
             None => {
-                predicted = self.predict_mask(frame);
+                predicted = crate::mask::predict_mask(
+                    &self.pool.keyframes,
+                    self.last_good.as_ref(),
+                    frame.depth,
+                    frame.camera,
+                    self.cfg.dense.stride * 2,
+                );
                 &predicted
             }
         };
@@ -617,38 +623,6 @@ impl Tracker {
             .map(|&k| (corr[k].src, corr[k].dst))
             .collect();
         Some((res.transform, pairs))
-    }
-
-    /// Without a given mask: the pixels where the keyframes' surface, placed at the last good
-    /// pose, projects (dilated), restricted to depths near it.
-    fn predict_mask(&self, frame: &FrameInput) -> Image<bool> {
-        let (w, h) = frame.depth.size();
-        let mut mask = Image::filled(w, h, false);
-        let Some(pose) = self.last_good else {
-            return mask;
-        };
-        let t_cam_obj = pose.inverse();
-        let r = (self.cfg.dense.stride * 2) as i64;
-        for kf in &self.pool.keyframes {
-            let t = t_cam_obj * kf.pose;
-            for p in &kf.obs.samples {
-                let c = t.transform_point(p);
-                let Some(uv) = frame.camera.project(&c) else {
-                    continue;
-                };
-                let (u, v) = (uv[0].round() as i64, uv[1].round() as i64);
-                for y in (v - r).max(0)..(v + r + 1).min(h as i64) {
-                    for x in (u - r).max(0)..(u + r + 1).min(w as i64) {
-                        let (x, y) = (x as usize, y as usize);
-                        let z = frame.depth[(x, y)] as f64;
-                        if z > 0.0 && (z - c.z).abs() < 0.05 {
-                            mask[(x, y)] = true;
-                        }
-                    }
-                }
-            }
-        }
-        mask
     }
 }
 
