@@ -12,7 +12,7 @@
 use std::path::Path;
 
 use crate::error::IoError;
-use crate::mesh::ply::Scalar;
+use crate::ply_header::{Encoding, Header, Prop, Scalar};
 
 /// Properties written, in this order (all float32).
 pub const PROPERTIES: [&str; 16] = [
@@ -129,73 +129,41 @@ pub fn read_gaussian_ply(path: &Path) -> Result<GaussianPlyData, IoError> {
 
 /// Decodes the bytes of a Gaussian PLY file; the error says what is wrong (without the path).
 pub fn decode_gaussian_ply(bytes: &[u8]) -> Result<GaussianPlyData, String> {
-    const END: &[u8] = b"end_header";
-    let end = bytes
-        .windows(END.len())
-        .position(|w| w == END)
-        .ok_or("no `end_header` line: not a PLY file")?;
-    let mut body = end + END.len();
-    // The header ends with "end_header\n" (or "\r\n").
-    if bytes.get(body) == Some(&b'\r') {
-        body += 1;
-    }
-    if bytes.get(body) != Some(&b'\n') {
-        return Err("`end_header` is not followed by a newline".into());
-    }
-    body += 1;
-    let header = std::str::from_utf8(&bytes[..end]).map_err(|_| "header is not text")?;
-    let mut lines = header.lines().map(str::trim);
-    if lines.next() != Some("ply") {
-        return Err("missing `ply` magic line".into());
-    }
-    let mut format_ok = false;
-    let mut count: Option<usize> = None;
-    let mut in_vertex = false;
-    let mut seen_vertex = false;
-    let mut props: Vec<(String, Scalar)> = Vec::new();
-    for line in lines {
-        let tok: Vec<&str> = line.split_whitespace().collect();
-        match tok.as_slice() {
-            [] => {}
-            ["comment", ..] | ["obj_info", ..] => {}
-            ["format", fmt, _ver] => {
-                if *fmt != "binary_little_endian" {
-                    return Err(format!(
-                        "format `{fmt}` is not supported (Gaussian PLY files are binary_little_endian)"
-                    ));
-                }
-                format_ok = true;
-            }
-            ["element", name, n] => {
-                if seen_vertex {
-                    // Elements after the vertices are not needed.
-                    in_vertex = false;
-                    continue;
-                }
-                if *name != "vertex" {
-                    return Err(format!(
-                        "element `{name}` comes before `vertex`; only vertex data is supported"
-                    ));
-                }
-                count = Some(n.parse().map_err(|_| format!("bad vertex count `{n}`"))?);
-                in_vertex = true;
-                seen_vertex = true;
-            }
-            ["property", "list", ..] if in_vertex => {
-                return Err(format!("list property in vertex element: `{line}`"));
-            }
-            ["property", ty, name] if in_vertex => {
-                let s = Scalar::parse(ty).ok_or_else(|| format!("unknown property type `{ty}`"))?;
-                props.push(((*name).to_string(), s));
-            }
-            ["property", ..] => {}
-            _ => return Err(format!("unexpected header line `{line}`")),
+    let header = Header::parse(bytes)?;
+    let body = header.body;
+    match header.encoding {
+        Encoding::Le => {}
+        other => {
+            let name = if other == Encoding::Ascii {
+                "ascii"
+            } else {
+                "binary_big_endian"
+            };
+            return Err(format!(
+                "format `{name}` is not supported (Gaussian PLY files are binary_little_endian)"
+            ));
         }
     }
-    if !format_ok {
-        return Err("missing `format` line".into());
+    let vertex = match header.elements.first() {
+        Some(e) if e.name == "vertex" => e,
+        Some(e) => {
+            return Err(format!(
+                "element `{}` comes before `vertex`; only vertex data is supported",
+                e.name
+            ));
+        }
+        None => return Err("no `element vertex` in the header".into()),
+    };
+    let mut props: Vec<(String, Scalar)> = Vec::with_capacity(vertex.props.len());
+    for p in &vertex.props {
+        match p {
+            Prop::Scalar(name, ty) => props.push((name.clone(), *ty)),
+            Prop::List(name, ..) => {
+                return Err(format!("list property `{name}` in the vertex element"));
+            }
+        }
     }
-    let n = count.ok_or("no `element vertex` in the header")?;
+    let n = vertex.count;
     let mut offsets = Vec::with_capacity(PROPERTIES.len());
     for want in PROPERTIES {
         let mut off = 0;

@@ -22,6 +22,7 @@ pub mod gaussian_ply;
 pub mod image_io;
 pub mod mesh;
 pub mod pickle;
+mod ply_header;
 pub mod pose;
 pub mod sequence;
 pub mod source;
