@@ -1,10 +1,26 @@
-//! Object masks predicted by the tracker itself, for runs where only the first frame's mask is
-//! given (live use): the keyframes' surface placed at the predicted pose, projected into the new
-//! frame and kept where the measured depth agrees.
+//! Object masks predicted from the tracker's own model, for runs where only the first frame's mask
+//! is given (live use).
+//!
+//! Two predictors:
+//! - [`predict_mask`], the tracker's built-in fallback for a frame handed over without a mask:
+//!   the keyframes' dense samples at the last good pose, dilated and depth-gated.
+//! - [`propagate_mask`], the full propagation a caller runs before handing the frame over: the
+//!   keyframes' surface (their vertex maps, keyframe camera frames) placed at the pose predicted
+//!   for the new frame ([`ConstantVelocity`]) and z-buffered into the new image, which gives the
+//!   projected support and the model's depth interval per pixel; support pixels whose measured
+//!   depth agrees with that interval seed a region growing over depth-continuous pixels (so the
+//!   boundary snaps to depth edges and pose-prediction errors at the silhouette are corrected,
+//!   while occluders in front and background behind are left out); small holes are filled and
+//!   specks dropped. Its [`PropagatedMask::quality`] is the share of the projected support whose
+//!   measured depth confirms the model's front surface.
+//!
+//! Poses are `T_obj_cam` (camera in the object frame) as inside the tracker; depths in metres.
 
-use sixdope_geom::{Image, PinholeCamera, Se3};
+use std::collections::VecDeque;
 
-use crate::keyframes::Keyframe;
+use sixdope_geom::{Image, PinholeCamera, Se3, Vec6, cloud::valid_depth};
+
+use crate::keyframes::{Keyframe, viewpoint_angle};
 
 /// The pixels where the keyframes' object samples, placed at `t_obj_cam` (camera in object
 /// frame), project, dilated by `radius_px`, restricted to depths within 5 cm of the projected
@@ -43,4 +59,616 @@ pub fn predict_mask(
         }
     }
     mask
+}
+
+/// Constant-velocity pose prediction from the last two good poses, `T_obj_cam`: the last
+/// frame-to-frame motion `V = T_1 T_0^{-1}` (a left increment, as the tracker applies it) is
+/// spread over the frame-index gap between them and extrapolated over the gap to the new frame,
+/// `T = exp((i - i_1) / (i_1 - i_0) * log V) * T_1`. Frames dropped in real-time mode therefore
+/// still get a sensible prediction.
+#[derive(Debug, Clone, Default)]
+pub struct ConstantVelocity {
+    /// `(frame index, T_obj_cam)` of the last two good frames, oldest first.
+    last: Vec<(usize, Se3)>,
+    /// Beyond this many frames after the last good one the velocity is not extrapolated (the
+    /// last pose itself is the prediction). 0 means 10.
+    pub max_gap: usize,
+}
+
+impl ConstantVelocity {
+    /// An empty history.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Records a good (tracked or re-localized) pose of frame `index`; non-finite poses are
+    /// ignored and an index not after the last one restarts the history.
+    pub fn push(&mut self, index: usize, t_obj_cam: Se3) {
+        if !t_obj_cam.is_finite() {
+            return;
+        }
+        if self.last.last().is_some_and(|&(i, _)| i >= index) {
+            self.last.clear();
+        }
+        self.last.push((index, t_obj_cam));
+        if self.last.len() > 2 {
+            self.last.remove(0);
+        }
+    }
+
+    /// Forgets the velocity (keeps the last pose), e.g. after lost frames.
+    pub fn reset_velocity(&mut self) {
+        if self.last.len() > 1 {
+            self.last.remove(0);
+        }
+    }
+
+    /// The last good pose, when there is one.
+    pub fn last_pose(&self) -> Option<Se3> {
+        self.last.last().map(|&(_, p)| p)
+    }
+
+    /// The predicted `T_obj_cam` of frame `index` (`None` before the first good pose).
+    pub fn predict(&self, index: usize) -> Option<Se3> {
+        let &(i1, p1) = self.last.last()?;
+        let max_gap = if self.max_gap == 0 { 10 } else { self.max_gap };
+        if self.last.len() < 2 || index <= i1 || index - i1 > max_gap {
+            return Some(p1);
+        }
+        let (i0, p0) = self.last[0];
+        let xi: Vec6 = (p1 * p0.inverse()).log();
+        let s = (index - i1) as f64 / (i1 - i0).max(1) as f64;
+        let pred = Se3::exp(&(xi * s)) * p1;
+        Some(if pred.is_finite() { pred } else { p1 })
+    }
+}
+
+/// Settings of [`propagate_mask`].
+#[derive(Debug, Clone, Copy)]
+pub struct PropagationConfig {
+    /// Keyframes projected, closest viewpoints first.
+    pub max_keyframes: usize,
+    /// A measured depth within this of the model's front surface confirms it (quality), metres.
+    pub confirm_tol: f64,
+    /// Measured depths more than this in front of the model's front surface are occluders, more
+    /// than this behind its back surface are background, metres.
+    pub gate_tol: f64,
+    /// How far (pixels) the region may grow beyond the projected support: covers the
+    /// keyframes' eroded borders and pose-prediction error.
+    pub grow_px: usize,
+    /// Largest depth step between 4-neighbours still grown over, metres (plus
+    /// `grow_jump_rel` times the depth).
+    pub grow_jump: f64,
+    /// Depth-proportional part of the growing step (a slanted surface's steps grow with depth).
+    pub grow_jump_rel: f64,
+    /// Holes (enclosed non-mask regions) up to this share of the mask's area are filled.
+    pub max_hole_frac: f64,
+    /// Connected pieces smaller than this share of the largest piece are dropped.
+    pub min_piece_frac: f64,
+    /// Support pixels without a depth reading are kept in the mask (the silhouette there is the
+    /// model's).
+    pub keep_no_depth: bool,
+}
+
+impl Default for PropagationConfig {
+    fn default() -> Self {
+        Self {
+            max_keyframes: 16,
+            confirm_tol: 0.015,
+            gate_tol: 0.02,
+            grow_px: 12,
+            grow_jump: 0.004,
+            grow_jump_rel: 0.006,
+            max_hole_frac: 0.02,
+            min_piece_frac: 0.02,
+            keep_no_depth: true,
+        }
+    }
+}
+
+/// A propagated mask and how well the depth agreed with the model.
+#[derive(Debug, Clone)]
+pub struct PropagatedMask {
+    /// The mask, the depth image's size.
+    pub mask: Image<bool>,
+    /// Share of the projected support (pixels with a depth reading) whose depth lies within
+    /// `confirm_tol` of the model's front surface, 0..1 (0 with no support): low when the
+    /// predicted pose is off, the object is occluded or has left the view.
+    pub quality: f64,
+    /// Pixels of the projected support.
+    pub support_px: usize,
+    /// IoU of the projected support with the final mask.
+    pub support_iou: f64,
+    /// Keyframes projected.
+    pub keyframes_used: usize,
+}
+
+impl PropagatedMask {
+    fn empty(w: usize, h: usize) -> Self {
+        Self {
+            mask: Image::filled(w, h, false),
+            quality: 0.0,
+            support_px: 0,
+            support_iou: 0.0,
+            keyframes_used: 0,
+        }
+    }
+}
+
+/// Predicts the object's mask in a new frame from the keyframes' surface placed at `t_obj_cam`
+/// (the pose predicted for that frame, camera in object frame), the frame's depth (metres,
+/// 0 = none) and intrinsics; see the module docs for the steps. Never fails: no keyframes, a
+/// pose that puts the object out of view or a depth image of another size than `camera` give an
+/// empty mask with quality 0.
+pub fn propagate_mask(
+    keyframes: &[Keyframe],
+    t_obj_cam: &Se3,
+    depth: &Image<f32>,
+    camera: &PinholeCamera,
+    cfg: &PropagationConfig,
+) -> PropagatedMask {
+    let (w, h) = depth.size();
+    if keyframes.is_empty()
+        || !t_obj_cam.is_finite()
+        || w != camera.width
+        || h != camera.height
+        || w == 0
+        || h == 0
+    {
+        return PropagatedMask::empty(w, h);
+    }
+    // 1. Z-buffer the nearest keyframes' vertex maps: front and back model depth per pixel.
+    let mut order: Vec<(usize, f64)> = keyframes
+        .iter()
+        .enumerate()
+        .map(|(i, k)| (i, viewpoint_angle(&k.pose, t_obj_cam)))
+        .collect();
+    order.sort_by(|a, b| a.1.total_cmp(&b.1));
+    order.truncate(cfg.max_keyframes.max(1));
+    let n = w * h;
+    let mut zmin = vec![f32::INFINITY; n];
+    let mut zmax = vec![f32::NEG_INFINITY; n];
+    let t_cam_obj = t_obj_cam.inverse();
+    let (mut bx0, mut by0, mut bx1, mut by1) = (w, h, 0usize, 0usize);
+    for &(k, _) in &order {
+        let kf = &keyframes[k];
+        let t = t_cam_obj * kf.pose;
+        // Full-image pixels per vertex-map pixel of this keyframe.
+        let stride = kf.obs.camera.fx / kf.obs.ds_camera.fx.max(1e-9);
+        let zoom = camera.fx / kf.obs.camera.fx.max(1e-9);
+        for v in kf.obs.vertices.as_slice().iter().flatten() {
+            let c = t.transform_point(v);
+            if !(c.z > 1e-3) {
+                continue;
+            }
+            let Some(uv) = camera.project(&c) else {
+                continue;
+            };
+            if !(uv[0] > -8.0 && uv[1] > -8.0 && uv[0] < w as f64 + 8.0 && uv[1] < h as f64 + 8.0) {
+                continue;
+            }
+            let foot = stride * zoom * v.z / c.z;
+            let r = (((foot - 1.0) * 0.5).ceil().max(0.0) as i64).min(8);
+            let (u, vv) = (uv[0].round() as i64, uv[1].round() as i64);
+            let z = c.z as f32;
+            let (x0, x1) = ((u - r).max(0), (u + r + 1).min(w as i64));
+            let (y0, y1) = ((vv - r).max(0), (vv + r + 1).min(h as i64));
+            if x0 >= x1 || y0 >= y1 {
+                continue;
+            }
+            for y in y0 as usize..y1 as usize {
+                let row = y * w;
+                for x in x0 as usize..x1 as usize {
+                    let i = row + x;
+                    zmin[i] = zmin[i].min(z);
+                    zmax[i] = zmax[i].max(z);
+                }
+            }
+            bx0 = bx0.min(x0 as usize);
+            by0 = by0.min(y0 as usize);
+            bx1 = bx1.max(x1 as usize);
+            by1 = by1.max(y1 as usize);
+        }
+    }
+    if bx0 >= bx1 || by0 >= by1 {
+        let mut out = PropagatedMask::empty(w, h);
+        out.keyframes_used = order.len();
+        return out;
+    }
+    // 2. Classify the support; seeds are depth-consistent support pixels.
+    let d = depth.as_slice();
+    let (confirm, gate) = (cfg.confirm_tol as f32, cfg.gate_tol as f32);
+    let mut mask = vec![false; n];
+    let mut queue = VecDeque::new();
+    let (mut support, mut with_depth, mut confirmed) = (0usize, 0usize, 0usize);
+    let (mut model_lo, mut model_hi) = (f32::INFINITY, f32::NEG_INFINITY);
+    for y in by0..by1 {
+        for x in bx0..bx1 {
+            let i = y * w + x;
+            if !zmin[i].is_finite() {
+                continue;
+            }
+            support += 1;
+            model_lo = model_lo.min(zmin[i]);
+            model_hi = model_hi.max(zmax[i]);
+            let z = d[i];
+            if !valid_depth(z) {
+                if cfg.keep_no_depth {
+                    mask[i] = true;
+                }
+                continue;
+            }
+            with_depth += 1;
+            if (z - zmin[i]).abs() <= confirm {
+                confirmed += 1;
+            }
+            if z >= zmin[i] - gate && z <= zmax[i] + gate {
+                mask[i] = true;
+                queue.push_back(i);
+            }
+        }
+    }
+    // 3. Region growing over depth-continuous pixels within `grow_px` of the support.
+    let g = cfg.grow_px;
+    let (gx0, gy0) = (bx0.saturating_sub(g), by0.saturating_sub(g));
+    let (gx1, gy1) = ((bx1 + g).min(w), (by1 + g).min(h));
+    let band = dilate_support(&zmin, w, (gx0, gy0, gx1, gy1), g);
+    let (lo, hi) = (model_lo - gate, model_hi + gate);
+    let bw = gx1 - gx0;
+    let in_band = |x: usize, y: usize| band[(y - gy0) * bw + (x - gx0)];
+    while let Some(i) = queue.pop_front() {
+        let (x, y) = (i % w, i / w);
+        let zp = d[i];
+        let step = cfg.grow_jump as f32 + cfg.grow_jump_rel as f32 * zp;
+        let mut try_px = |xq: usize, yq: usize| {
+            if xq < gx0 || yq < gy0 || xq >= gx1 || yq >= gy1 {
+                return;
+            }
+            let q = yq * w + xq;
+            if mask[q] || zmin[q].is_finite() || !in_band(xq, yq) {
+                // Support pixels were classified already.
+                return;
+            }
+            let zq = d[q];
+            if valid_depth(zq) && (zq - zp).abs() <= step && zq >= lo && zq <= hi {
+                mask[q] = true;
+                queue.push_back(q);
+            }
+        };
+        if x > 0 {
+            try_px(x - 1, y);
+        }
+        try_px(x + 1, y);
+        if y > 0 {
+            try_px(x, y - 1);
+        }
+        try_px(x, y + 1);
+    }
+    // 4. Small holes filled, specks dropped (within the grown box).
+    let area = mask.iter().filter(|&&m| m).count();
+    let rect = (gx0, gy0, gx1, gy1);
+    let max_hole = (cfg.max_hole_frac * area as f64).round() as usize;
+    fill_holes(&mut mask, w, rect, max_hole);
+    drop_specks(&mut mask, w, rect, cfg.min_piece_frac);
+    let mut inter = 0usize;
+    let mut union = 0usize;
+    for y in gy0..gy1 {
+        for x in gx0..gx1 {
+            let i = y * w + x;
+            let s = zmin[i].is_finite();
+            inter += (s && mask[i]) as usize;
+            union += (s || mask[i]) as usize;
+        }
+    }
+    let mask = Image::from_vec(w, h, mask).unwrap_or_else(|_| Image::filled(w, h, false));
+    PropagatedMask {
+        mask,
+        quality: if with_depth == 0 {
+            0.0
+        } else {
+            confirmed as f64 / with_depth as f64
+        },
+        support_px: support,
+        support_iou: if union == 0 {
+            0.0
+        } else {
+            inter as f64 / union as f64
+        },
+        keyframes_used: order.len(),
+    }
+}
+
+/// The support (finite `zmin`) dilated by a square of half-size `r`, over `rect`
+/// (`x0, y0, x1, y1`, exclusive ends), row-major in that rectangle.
+fn dilate_support(
+    zmin: &[f32],
+    w: usize,
+    rect: (usize, usize, usize, usize),
+    r: usize,
+) -> Vec<bool> {
+    let (x0, y0, x1, y1) = rect;
+    let (bw, bh) = (x1 - x0, y1 - y0);
+    // Horizontal pass: distance to the last support pixel seen from the left and the right.
+    let mut horiz = vec![false; bw * bh];
+    for y in 0..bh {
+        let row = &zmin[(y0 + y) * w + x0..(y0 + y) * w + x1];
+        let mut last: Option<usize> = None;
+        for x in 0..bw {
+            if row[x].is_finite() {
+                last = Some(x);
+            }
+            if last.is_some_and(|l| x - l <= r) {
+                horiz[y * bw + x] = true;
+            }
+        }
+        last = None;
+        for x in (0..bw).rev() {
+            if row[x].is_finite() {
+                last = Some(x);
+            }
+            if last.is_some_and(|l| l - x <= r) {
+                horiz[y * bw + x] = true;
+            }
+        }
+    }
+    let mut out = vec![false; bw * bh];
+    for x in 0..bw {
+        let mut last: Option<usize> = None;
+        for y in 0..bh {
+            if horiz[y * bw + x] {
+                last = Some(y);
+            }
+            if last.is_some_and(|l| y - l <= r) {
+                out[y * bw + x] = true;
+            }
+        }
+        last = None;
+        for y in (0..bh).rev() {
+            if horiz[y * bw + x] {
+                last = Some(y);
+            }
+            if last.is_some_and(|l| l - y <= r) {
+                out[y * bw + x] = true;
+            }
+        }
+    }
+    out
+}
+
+/// 4-connected pieces of the pixels of `rect` where `mask[i] == value`: for each piece its
+/// pixel indices (full image) and whether it touches the rectangle's border.
+fn pieces(
+    mask: &[bool],
+    w: usize,
+    rect: (usize, usize, usize, usize),
+    value: bool,
+) -> Vec<(Vec<usize>, bool)> {
+    let (x0, y0, x1, y1) = rect;
+    let bw = x1 - x0;
+    let mut seen = vec![false; bw * (y1 - y0)];
+    let mut out = Vec::new();
+    let mut stack = Vec::new();
+    for sy in y0..y1 {
+        for sx in x0..x1 {
+            let s = sy * w + sx;
+            if mask[s] != value || seen[(sy - y0) * bw + sx - x0] {
+                continue;
+            }
+            seen[(sy - y0) * bw + sx - x0] = true;
+            stack.push((sx, sy));
+            let mut px = Vec::new();
+            let mut border = false;
+            while let Some((x, y)) = stack.pop() {
+                px.push(y * w + x);
+                if x == x0 || y == y0 || x + 1 == x1 || y + 1 == y1 {
+                    border = true;
+                }
+                let mut visit = |xq: usize, yq: usize| {
+                    let j = (yq - y0) * bw + xq - x0;
+                    if mask[yq * w + xq] == value && !seen[j] {
+                        seen[j] = true;
+                        stack.push((xq, yq));
+                    }
+                };
+                if x > x0 {
+                    visit(x - 1, y);
+                }
+                if x + 1 < x1 {
+                    visit(x + 1, y);
+                }
+                if y > y0 {
+                    visit(x, y - 1);
+                }
+                if y + 1 < y1 {
+                    visit(x, y + 1);
+                }
+            }
+            out.push((px, border));
+        }
+    }
+    out
+}
+
+/// Fills the enclosed holes (non-mask pieces not touching `rect`'s border) of at most
+/// `max_hole` pixels.
+fn fill_holes(mask: &mut [bool], w: usize, rect: (usize, usize, usize, usize), max_hole: usize) {
+    for (px, border) in pieces(mask, w, rect, false) {
+        if !border && px.len() <= max_hole {
+            for i in px {
+                mask[i] = true;
+            }
+        }
+    }
+}
+
+/// Drops mask pieces smaller than `frac` times the largest piece.
+fn drop_specks(mask: &mut [bool], w: usize, rect: (usize, usize, usize, usize), frac: f64) {
+    let p = pieces(mask, w, rect, true);
+    let largest = p.iter().map(|(px, _)| px.len()).max().unwrap_or(0);
+    let min = (frac * largest as f64).ceil() as usize;
+    for (px, _) in p {
+        if px.len() < min {
+            for i in px {
+                mask[i] = false;
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::features::{FeatureConfig, FeatureExtractor};
+    use crate::observation::{DenseConfig, Observation};
+    use sixdope_geom::{Mat3, Vec3};
+
+    const W: usize = 320;
+    const H: usize = 240;
+
+    fn cam() -> PinholeCamera {
+        PinholeCamera::new(300.0, 300.0, 160.0, 120.0, W, H).expect("valid")
+    }
+
+    /// A 10 x 8 cm box face at 0.5 m centred at `(cx, cy)` pixels on a wall at 0.9 m.
+    fn scene(cx: f64, cy: f64) -> (Image<f32>, Image<bool>) {
+        let c = cam();
+        let (hx, hy) = (0.05 * c.fx / 0.5, 0.04 * c.fy / 0.5);
+        let inside =
+            |x: usize, y: usize| (x as f64 - cx).abs() <= hx && (y as f64 - cy).abs() <= hy;
+        let depth = Image::from_fn(W, H, |x, y| if inside(x, y) { 0.5 } else { 0.9 });
+        let mask = Image::from_fn(W, H, inside);
+        (depth, mask)
+    }
+
+    fn keyframe(depth: &Image<f32>, mask: &Image<bool>, pose: Se3) -> Keyframe {
+        let rgb = Image::from_fn(W, H, |x, y| {
+            let v = (128.0 + 90.0 * ((x as f64 * 0.4).sin() * (y as f64 * 0.3).cos())) as u8;
+            [v, v, v]
+        });
+        let obs = Observation::build(
+            0,
+            &rgb,
+            depth,
+            mask,
+            &cam(),
+            &mut FeatureExtractor::new(),
+            &FeatureConfig::default(),
+            &DenseConfig::default(),
+        );
+        Keyframe {
+            id: 0,
+            obs,
+            pose,
+            fixed: true,
+        }
+    }
+
+    #[test]
+    fn a_moved_face_is_found_with_its_depth_edges_and_occluders_are_left_out() {
+        let (d0, m0) = scene(160.0, 120.0);
+        // Object frame = first camera frame.
+        let kf = keyframe(&d0, &m0, Se3::identity());
+        // The object moved 2 cm right: camera in object frame moved 2 cm left.
+        let (d1, m1) = scene(160.0 + 0.02 * 300.0 / 0.5, 120.0);
+        let exact = Se3::from_translation(Vec3::new(-0.02, 0.0, 0.0));
+        let cfg = PropagationConfig::default();
+        let p = propagate_mask(std::slice::from_ref(&kf), &exact, &d1, &cam(), &cfg);
+        let iou = p.mask.iou(&m1);
+        assert!(iou > 0.97, "IoU {iou}");
+        assert!(p.quality > 0.95, "quality {}", p.quality);
+        // A prediction 1 cm off: the region growing still snaps to the depth edges.
+        let off = Se3::from_translation(Vec3::new(-0.01, 0.005, 0.0));
+        let p = propagate_mask(std::slice::from_ref(&kf), &off, &d1, &cam(), &cfg);
+        let iou = p.mask.iou(&m1);
+        assert!(iou > 0.95, "IoU {iou} with a 1 cm prediction error");
+        // 2.5 cm off: part of the support falls on the wall (quality drops), and the face's far
+        // side lies beyond the growing band.
+        let far = Se3::from_translation(Vec3::new(-0.045, 0.0, 0.0));
+        let p = propagate_mask(std::slice::from_ref(&kf), &far, &d1, &cam(), &cfg);
+        let iou = p.mask.iou(&m1);
+        assert!(
+            iou > 0.8 && iou < 0.95,
+            "IoU {iou} with a 2.5 cm prediction error"
+        );
+        assert!(
+            p.quality < 0.9,
+            "quality {} should show the offset",
+            p.quality
+        );
+        // An occluder 5 cm in front of the left third of the face is not in the mask.
+        let mut d2 = d1.clone();
+        let occ = |x: usize, y: usize| m1[(x, y)] && x < 168;
+        for y in 0..H {
+            for x in 0..W {
+                if occ(x, y) {
+                    d2[(x, y)] = 0.45;
+                }
+            }
+        }
+        let p = propagate_mask(std::slice::from_ref(&kf), &exact, &d2, &cam(), &cfg);
+        let visible = Image::from_fn(W, H, |x, y| m1[(x, y)] && !occ(x, y));
+        let iou = p.mask.iou(&visible);
+        assert!(iou > 0.95, "IoU {iou} with the visible part");
+        assert!(p.quality < 0.8 && p.quality > 0.3, "quality {}", p.quality);
+    }
+
+    #[test]
+    fn no_keyframes_a_pose_out_of_view_or_wrong_sizes_give_an_empty_mask() {
+        let (d0, m0) = scene(160.0, 120.0);
+        let kf = keyframe(&d0, &m0, Se3::identity());
+        let cfg = PropagationConfig::default();
+        let p = propagate_mask(&[], &Se3::identity(), &d0, &cam(), &cfg);
+        assert_eq!(p.mask.count(), 0);
+        assert_eq!(p.quality, 0.0);
+        // Object behind the camera.
+        let behind = Se3::new(
+            Mat3::from_diagonal(&Vec3::new(1.0, -1.0, -1.0)),
+            Vec3::zeros(),
+        );
+        let p = propagate_mask(std::slice::from_ref(&kf), &behind, &d0, &cam(), &cfg);
+        assert_eq!(p.mask.count(), 0);
+        let small = Image::filled(10, 10, 0.5f32);
+        let p = propagate_mask(
+            std::slice::from_ref(&kf),
+            &Se3::identity(),
+            &small,
+            &cam(),
+            &cfg,
+        );
+        assert_eq!(p.mask.size(), (10, 10));
+        assert_eq!(p.mask.count(), 0);
+        let nan = Se3::from_translation(Vec3::new(f64::NAN, 0.0, 0.0));
+        let p = propagate_mask(std::slice::from_ref(&kf), &nan, &d0, &cam(), &cfg);
+        assert_eq!(p.mask.count(), 0);
+    }
+
+    #[test]
+    fn constant_velocity_extrapolates_a_constant_twist_exactly_across_gaps() {
+        let xi = Vec6::new(0.01, -0.004, 0.002, 0.03, -0.02, 0.05);
+        let start = Se3::new(
+            sixdope_geom::so3::exp(&Vec3::new(0.2, 0.1, -0.3)),
+            Vec3::new(0.1, 0.0, -0.6),
+        );
+        let at = |i: usize| Se3::exp(&(xi * i as f64)) * start;
+        let mut cv = ConstantVelocity::new();
+        assert!(cv.predict(3).is_none());
+        cv.push(2, at(2));
+        // One pose only: the prediction is that pose.
+        assert_eq!(cv.predict(3), Some(at(2)));
+        cv.push(5, at(5));
+        for i in [6, 7, 9] {
+            let p = cv.predict(i).expect("has poses");
+            let e = (p * at(i).inverse()).log().norm();
+            assert!(e < 1e-9, "frame {i}: error {e}");
+        }
+        // Too far ahead: the last pose.
+        assert_eq!(cv.predict(40), Some(at(5)));
+        cv.reset_velocity();
+        assert_eq!(cv.predict(6), Some(at(5)));
+        // A restart (index going back) forgets the old history.
+        cv.push(6, at(6));
+        cv.push(1, at(1));
+        assert_eq!(cv.predict(2), Some(at(1)));
+        assert_eq!(cv.last_pose(), Some(at(1)));
+    }
 }
