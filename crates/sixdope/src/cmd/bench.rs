@@ -24,11 +24,11 @@ use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use serde::{Deserialize, Serialize};
-use sixdope_geom::TriMesh;
+use sixdope_geom::{TriMesh, Vec3};
 use sixdope_io::{OpenOptions, Sequence};
 use sixdope_track::TrackerConfig;
 
-use super::track::{RunOptions, load_model_points, track_sequence};
+use super::track::{FieldArgs, RunOptions, load_model_points, track_sequence};
 
 /// Arguments of `sixdope bench`.
 #[derive(clap::Args)]
@@ -44,9 +44,97 @@ pub struct Args {
     /// Process at most this many frames of each sequence (quick checks).
     #[arg(long)]
     pub max_frames: Option<usize>,
+    /// The paper's Table 3: run every sequence in each configuration (tracker only, basic,
+    /// w/o KF selection, w/o pruning, full) and add the per-configuration averages.
+    #[arg(long, conflicts_with_all = ["no_field", "no_kf_selection", "vanilla_pruning"])]
+    pub ablation: bool,
+    #[command(flatten)]
+    pub field: FieldArgs,
+    /// Do not write a `report.html` per run.
+    #[arg(long)]
+    pub no_report: bool,
     /// No progress bars.
     #[arg(long)]
     pub quiet: bool,
+}
+
+/// A system configuration of the table: the full system, or one of the paper's ablations.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Config {
+    /// The tracker alone, no object field (`--no-field`; no mesh, so no CD).
+    TrackerOnly,
+    /// The paper's "Ours (basic)": every keyframe trained and vanilla (absolute-threshold)
+    /// pruning (`--no-kf-selection --vanilla-pruning`).
+    Basic,
+    /// "Ours w/o KF selection": every keyframe trained (`--no-kf-selection`).
+    NoKfSelection,
+    /// "Ours w/o pruning": vanilla pruning instead of the opacity percentile (`--vanilla-pruning`).
+    NoPruning,
+    /// The full system (default field).
+    Full,
+}
+
+impl Config {
+    /// The configurations of `--ablation`, in the order of the paper's Table 3.
+    pub const ABLATION: [Config; 5] = [
+        Config::TrackerOnly,
+        Config::Basic,
+        Config::NoKfSelection,
+        Config::NoPruning,
+        Config::Full,
+    ];
+
+    /// The name in the tables.
+    pub fn label(self) -> &'static str {
+        match self {
+            Config::TrackerOnly => "tracker only (no field)",
+            Config::Basic => "basic",
+            Config::NoKfSelection => "w/o KF selection",
+            Config::NoPruning => "w/o pruning",
+            Config::Full => "full",
+        }
+    }
+
+    /// The field switches of this configuration; `base` gives the ones the configuration leaves
+    /// free (`--sync`, `--save-every-round`).
+    fn field_args(self, base: &FieldArgs) -> FieldArgs {
+        let (no_field, no_kf, vanilla) = match self {
+            Config::TrackerOnly => (true, false, false),
+            Config::Basic => (false, true, true),
+            Config::NoKfSelection => (false, true, false),
+            Config::NoPruning => (false, false, true),
+            Config::Full => (false, false, false),
+        };
+        FieldArgs {
+            no_field,
+            no_kf_selection: no_kf,
+            vanilla_pruning: vanilla,
+            ..base.clone()
+        }
+    }
+
+    /// The configuration the switches of a plain (non-ablation) run ask for.
+    fn of_args(a: &FieldArgs) -> Config {
+        match (a.no_field, a.no_kf_selection, a.vanilla_pruning) {
+            (true, _, _) => Config::TrackerOnly,
+            (false, true, true) => Config::Basic,
+            (false, true, false) => Config::NoKfSelection,
+            (false, false, true) => Config::NoPruning,
+            (false, false, false) => Config::Full,
+        }
+    }
+
+    /// Folder name of this configuration's outputs under a sequence's folder.
+    fn dir_name(self) -> &'static str {
+        match self {
+            Config::TrackerOnly => "tracker_only",
+            Config::Basic => "basic",
+            Config::NoKfSelection => "no_kf_selection",
+            Config::NoPruning => "no_pruning",
+            Config::Full => "full",
+        }
+    }
 }
 
 #[derive(Debug, Deserialize)]
@@ -68,6 +156,8 @@ struct SuiteEntry {
     masks: Option<String>,
     poses: Option<String>,
     model: Option<String>,
+    /// Ground-truth mesh (GT object frame) for the Chamfer distance; `mesh` is accepted too.
+    #[serde(alias = "mesh")]
     gt_mesh: Option<String>,
     synth: Option<SynthEntry>,
 }
@@ -90,25 +180,50 @@ struct SynthEntry {
     motion: Option<String>,
 }
 
-/// One row of the results table.
+/// One row of the results table: one sequence in one configuration.
 #[derive(Debug, Clone, Serialize)]
 pub struct Row {
     /// Sequence name from the suite.
     pub sequence: String,
+    /// The system configuration.
+    pub config: Config,
     /// Frames tracked.
     pub frames: usize,
     /// ADD-S AUC over [0, 0.1] m, percent.
     pub adds_auc: Option<f64>,
     /// ADD AUC over [0, 0.1] m, percent.
     pub add_auc: Option<f64>,
-    /// Chamfer distance of the reconstructed mesh to the GT mesh, cm (when both exist).
+    /// Chamfer distance of the reconstructed mesh (`mesh.ply`) to the GT mesh, cm (when both
+    /// exist and the sequence has ground-truth poses for the frame alignment).
     pub chamfer_cm: Option<f64>,
     /// Mean tracking time per frame, milliseconds (decoding excluded).
     pub mean_ms: f64,
     /// Frames marked lost.
     pub lost: usize,
-    /// Error that stopped this sequence, if any (the suite goes on).
+    /// Splats of the final object field (0 without it).
+    pub splats: usize,
+    /// Why a metric is missing (e.g. the Chamfer distance failed), if any.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub notes: Vec<String>,
+    /// Error that stopped this run, if any (the suite goes on).
     pub error: Option<String>,
+}
+
+/// Mean of one configuration over the sequences where it ran.
+#[derive(Debug, Clone, Serialize)]
+pub struct MeanRow {
+    /// The configuration.
+    pub config: Config,
+    /// Sequences that ran without error.
+    pub sequences: usize,
+    /// Mean ADD-S AUC, percent.
+    pub adds_auc: Option<f64>,
+    /// Mean ADD AUC, percent.
+    pub add_auc: Option<f64>,
+    /// Mean Chamfer distance, cm (over the sequences that have one).
+    pub chamfer_cm: Option<f64>,
+    /// Mean of the per-sequence mean times, milliseconds per frame.
+    pub mean_ms: Option<f64>,
 }
 
 /// Expands `$VAR` and `${VAR}`; an unset variable is an error naming it.
@@ -176,81 +291,168 @@ fn synth_config(e: &SynthEntry, base: &Path) -> anyhow::Result<sixdope_synth::Sy
     Ok(c)
 }
 
-fn run_entry(e: &SuiteEntry, base: &Path, out_root: &Path, args: &Args) -> anyhow::Result<Row> {
-    let (seq, points, gt_mesh): (Box<dyn Sequence>, Vec<sixdope_geom::Vec3>, Option<TriMesh>) =
-        match (&e.path, &e.synth) {
-            (Some(_), Some(_)) => anyhow::bail!("`{}` has both `path` and `synth`", e.name),
-            (None, None) => anyhow::bail!("`{}` needs `path` or `synth`", e.name),
-            (None, Some(s)) => {
-                let cfg = synth_config(s, base)?;
-                let seq = sixdope_synth::SynthSequence::new(&cfg)?;
-                let points = seq.synthesizer().model_points();
-                let mesh = seq.synthesizer().model_mesh();
-                (Box::new(seq), points, Some(mesh))
-            }
-            (Some(p), None) => {
-                let dir = resolve(base, p)?;
-                let opts = OpenOptions {
-                    format: e
-                        .format
-                        .as_deref()
-                        .map(str::parse)
-                        .transpose()
-                        .map_err(anyhow::Error::msg)?,
-                    object: e.object.clone(),
-                    masks_dir: e.masks.as_deref().map(PathBuf::from),
-                    poses_dir: e.poses.as_deref().map(PathBuf::from),
-                };
-                let seq = sixdope_io::open_sequence(&dir, &opts)?;
-                let model = e.model.as_deref().with_context(|| {
-                    format!("`{}` needs `model` (points.xyz or a mesh)", e.name)
-                })?;
-                let points = load_model_points(&resolve(base, model)?)?;
-                let mesh = match &e.gt_mesh {
-                    Some(m) => Some(sixdope_io::mesh::read_mesh(&resolve(base, m)?)?),
-                    None => None,
-                };
-                (seq, points, mesh)
-            }
-        };
+/// A suite entry opened for one run: the sequence, the model points for ADD / ADD-S and the GT
+/// mesh for the Chamfer distance (object frame of the GT poses).
+struct Opened {
+    seq: Box<dyn Sequence>,
+    points: Vec<Vec3>,
+    gt_mesh: Option<TriMesh>,
+}
+
+fn open_entry(e: &SuiteEntry, base: &Path) -> anyhow::Result<Opened> {
+    match (&e.path, &e.synth) {
+        (Some(_), Some(_)) => anyhow::bail!("`{}` has both `path` and `synth`", e.name),
+        (None, None) => anyhow::bail!("`{}` needs `path` or `synth`", e.name),
+        (None, Some(s)) => {
+            let cfg = synth_config(s, base)?;
+            let seq = sixdope_synth::SynthSequence::new(&cfg)?;
+            let points = seq.synthesizer().model_points();
+            let gt_mesh = match &e.gt_mesh {
+                Some(m) => Some(read_mesh(&resolve(base, m)?)?),
+                None => Some(seq.synthesizer().model_mesh()),
+            };
+            Ok(Opened {
+                seq: Box::new(seq),
+                points,
+                gt_mesh,
+            })
+        }
+        (Some(p), None) => {
+            let dir = resolve(base, p)?;
+            let opts = OpenOptions {
+                format: e
+                    .format
+                    .as_deref()
+                    .map(str::parse)
+                    .transpose()
+                    .map_err(anyhow::Error::msg)?,
+                object: e.object.clone(),
+                masks_dir: e.masks.as_deref().map(PathBuf::from),
+                poses_dir: e.poses.as_deref().map(PathBuf::from),
+            };
+            let seq = sixdope_io::open_sequence(&dir, &opts)
+                .with_context(|| format!("opening {}", dir.display()))?;
+            let model = e
+                .model
+                .as_deref()
+                .with_context(|| format!("`{}` needs `model` (points.xyz or a mesh)", e.name))?;
+            let points = load_model_points(&resolve(base, model)?)?;
+            let gt_mesh = match &e.gt_mesh {
+                Some(m) => Some(read_mesh(&resolve(base, m)?)?),
+                None => None,
+            };
+            Ok(Opened {
+                seq,
+                points,
+                gt_mesh,
+            })
+        }
+    }
+}
+
+fn read_mesh(p: &Path) -> anyhow::Result<TriMesh> {
+    sixdope_io::mesh::read_mesh(p).with_context(|| format!("reading mesh {}", p.display()))
+}
+
+/// Chamfer distance (cm) of `OUT/mesh.ply` (tracker's object frame) to the GT mesh (GT object
+/// frame), aligned through the poses of the first frame with both a GT and a tracked pose, as
+/// `sixdope eval --gt-mesh --pred-mesh` does. `Ok(None)` when there is nothing to compare.
+fn chamfer_of_run(
+    out: &Path,
+    gt_mesh: Option<&TriMesh>,
+    gt: &[(String, sixdope_geom::ObjectInCamera)],
+    poses: &[(String, sixdope_geom::ObjectInCamera)],
+) -> anyhow::Result<Option<f64>> {
+    let pred_path = out.join("mesh.ply");
+    let Some(gt_mesh) = gt_mesh else {
+        return Ok(None);
+    };
+    if !pred_path.is_file() {
+        return Ok(None);
+    }
+    let Some((_, gt0, pred0)) = sixdope_eval::reference_frame(gt, poses) else {
+        return Ok(None);
+    };
+    let pm = read_mesh(&pred_path)?;
+    let cd = sixdope_eval::chamfer_cm(gt_mesh, &pm, &gt0, &pred0, false, 100_000, 0)
+        .with_context(|| format!("Chamfer distance of {}", pred_path.display()))?;
+    Ok(Some(cd))
+}
+
+/// Runs one suite entry in one configuration, writing its outputs under `out`.
+fn run_entry(
+    e: &SuiteEntry,
+    base: &Path,
+    out: &Path,
+    config: Config,
+    args: &Args,
+) -> anyhow::Result<Row> {
+    let Opened {
+        seq,
+        points,
+        gt_mesh,
+    } = open_entry(e, base)?;
     let n = seq.len();
     let n = args.max_frames.map_or(n, |m| m.min(n));
-    let out = out_root.join(sanitize(&e.name));
     let opts = RunOptions {
         indices: (0..n).collect(),
         config: TrackerConfig::default(),
         first_mask_only: false,
         progress: !args.quiet,
-        field: None,
+        field: config.field_args(&args.field).options(),
         rerun: None,
         realtime: None,
     };
-    let run = track_sequence(seq, &opts, &out)?;
-    let (mut add, mut adds) = (None, None);
-    let mut chamfer = None;
+    let mut run = track_sequence(seq, &opts, out)?;
+    let mut notes = Vec::new();
+    let mut evaluation = None;
     if !run.gt.is_empty() {
         let ev = sixdope_eval::PoseEvaluation::new(points)?;
         let rep = ev.evaluate(&run.gt, &run.poses)?;
-        add = Some(rep.add_auc);
-        adds = Some(rep.adds_auc);
-        let pred_mesh = out.join("mesh.ply");
-        if let (Some(gt_mesh), true) = (&gt_mesh, pred_mesh.is_file())
-            && let Some((_, gt0, pred0)) = sixdope_eval::reference_frame(&run.gt, &run.poses)
-        {
-            let pm = sixdope_io::mesh::read_mesh(&pred_mesh)?;
-            chamfer = Some(sixdope_eval::chamfer_cm(
-                gt_mesh, &pm, &gt0, &pred0, false, 100_000, 0,
-            )?);
+        run.summary.add_auc = Some(rep.add_auc);
+        run.summary.adds_auc = Some(rep.adds_auc);
+        evaluation = Some(rep);
+    } else {
+        notes.push("no ground-truth poses: no ADD / ADD-S / CD".to_string());
+    }
+    super::track::write_summary(out, &run.summary)?;
+    let chamfer = match chamfer_of_run(out, gt_mesh.as_ref(), &run.gt, &run.poses) {
+        Ok(c) => c,
+        Err(err) => {
+            eprintln!("warning: {} ({}): {err:#}", e.name, config.label());
+            notes.push(format!("{err:#}"));
+            None
+        }
+    };
+    if !args.no_report {
+        if args.quiet {
+            // `track::report` prints the path; keep a quiet run's stdout to the table.
+            let inputs = crate::report::ReportInputs {
+                out_dir: out,
+                sequence: run.seq.as_deref(),
+                ground_truth: (!run.gt.is_empty()).then_some(run.gt.as_slice()),
+                evaluation: evaluation.as_ref(),
+                axis_length_m: 0.08,
+                thumbnails: 12,
+            };
+            if let Err(err) = crate::report::write_report(&inputs) {
+                eprintln!("warning: no report: {err:#}");
+            }
+        } else {
+            super::track::report(out, &run, evaluation.as_ref());
         }
     }
     Ok(Row {
         sequence: e.name.clone(),
+        config,
         frames: run.summary.frames,
-        adds_auc: adds,
-        add_auc: add,
+        adds_auc: run.summary.adds_auc,
+        add_auc: run.summary.add_auc,
         chamfer_cm: chamfer,
         mean_ms: run.summary.mean_ms,
         lost: run.summary.lost_frames.len(),
+        splats: run.summary.field.as_ref().map_or(0, |f| f.splats),
+        notes,
         error: None,
     })
 }
@@ -271,31 +473,66 @@ fn fmt_opt(v: Option<f64>, digits: usize) -> String {
     v.map_or_else(|| "–".to_string(), |x| format!("{x:.digits$}"))
 }
 
-fn mean_of(rows: &[Row], f: impl Fn(&Row) -> Option<f64>) -> Option<f64> {
+fn mean_of<'a>(
+    rows: impl IntoIterator<Item = &'a Row>,
+    f: impl Fn(&Row) -> Option<f64>,
+) -> Option<f64> {
     let v: Vec<f64> = rows
-        .iter()
+        .into_iter()
         .filter(|r| r.error.is_none())
-        .filter_map(&f)
+        .filter_map(f)
         .collect();
     (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
 }
 
-/// The markdown table of a run (one row per sequence plus the mean of the rows that ran).
-pub fn markdown(title: &str, rows: &[Row]) -> String {
+/// The mean of every configuration present in `rows`, in the order of their first row.
+pub fn means(rows: &[Row]) -> Vec<MeanRow> {
+    let mut configs: Vec<Config> = Vec::new();
+    for r in rows {
+        if !configs.contains(&r.config) {
+            configs.push(r.config);
+        }
+    }
+    configs
+        .into_iter()
+        .map(|c| {
+            let of = || rows.iter().filter(move |r| r.config == c);
+            MeanRow {
+                config: c,
+                sequences: of().filter(|r| r.error.is_none()).count(),
+                adds_auc: mean_of(of(), |r| r.adds_auc),
+                add_auc: mean_of(of(), |r| r.add_auc),
+                chamfer_cm: mean_of(of(), |r| r.chamfer_cm),
+                mean_ms: mean_of(of(), |r| Some(r.mean_ms)),
+            }
+        })
+        .collect()
+}
+
+/// The markdown tables of a run: one row per sequence (and configuration, with `ablation`),
+/// then the mean of the rows that ran (per configuration, with `ablation`).
+pub fn markdown(title: &str, rows: &[Row], ablation: bool) -> String {
+    let cfg_head = if ablation { " configuration |" } else { "" };
+    let cfg_rule = if ablation { "---|" } else { "" };
     let mut s = format!(
-        "## {title}\n\n| sequence | frames | ADD-S AUC | ADD AUC | CD (cm) | ms/frame | lost |\n|---|---:|---:|---:|---:|---:|---:|\n"
+        "## {title}\n\n| sequence |{cfg_head} frames | ADD-S AUC | ADD AUC | CD (cm) | ms/frame | lost |\n|---|{cfg_rule}---:|---:|---:|---:|---:|---:|\n"
     );
     for r in rows {
+        let cfg = if ablation {
+            format!(" {} |", r.config.label())
+        } else {
+            String::new()
+        };
         if let Some(e) = &r.error {
             s.push_str(&format!(
-                "| {} | failed: {} | | | | | |\n",
+                "| {} |{cfg} failed: {} | | | | | |\n",
                 r.sequence,
-                e.replace('|', "/")
+                e.replace('|', "/").replace('\n', " ")
             ));
             continue;
         }
         s.push_str(&format!(
-            "| {} | {} | {} | {} | {} | {:.1} | {} |\n",
+            "| {} |{cfg} {} | {} | {} | {} | {:.1} | {} |\n",
             r.sequence,
             r.frames,
             fmt_opt(r.adds_auc, 2),
@@ -305,14 +542,62 @@ pub fn markdown(title: &str, rows: &[Row]) -> String {
             r.lost
         ));
     }
-    s.push_str(&format!(
-        "| **mean** | | {} | {} | {} | {} | |\n",
-        fmt_opt(mean_of(rows, |r| r.adds_auc), 2),
-        fmt_opt(mean_of(rows, |r| r.add_auc), 2),
-        fmt_opt(mean_of(rows, |r| r.chamfer_cm), 3),
-        fmt_opt(mean_of(rows, |r| Some(r.mean_ms)), 1),
-    ));
+    if ablation {
+        s.push_str(
+            "\n### Mean over sequences\n\n| configuration | sequences | ADD-S AUC | ADD AUC | CD (cm) | ms/frame |\n|---|---:|---:|---:|---:|---:|\n",
+        );
+        for m in means(rows) {
+            s.push_str(&format!(
+                "| {} | {} | {} | {} | {} | {} |\n",
+                m.config.label(),
+                m.sequences,
+                fmt_opt(m.adds_auc, 2),
+                fmt_opt(m.add_auc, 2),
+                fmt_opt(m.chamfer_cm, 3),
+                fmt_opt(m.mean_ms, 1),
+            ));
+        }
+    } else {
+        s.push_str(&format!(
+            "| **mean** | | {} | {} | {} | {} | |\n",
+            fmt_opt(mean_of(rows, |r| r.adds_auc), 2),
+            fmt_opt(mean_of(rows, |r| r.add_auc), 2),
+            fmt_opt(mean_of(rows, |r| r.chamfer_cm), 3),
+            fmt_opt(mean_of(rows, |r| Some(r.mean_ms)), 1),
+        ));
+    }
     s
+}
+
+/// Writes `bench.md` and `bench.json` for the rows so far.
+fn write_tables(
+    out: &Path,
+    title: &str,
+    mode: &str,
+    rows: &[Row],
+    args: &Args,
+) -> anyhow::Result<()> {
+    let md = markdown(title, rows, args.ablation);
+    let md = format!(
+        "{md}\nField mode: {mode}.{}\n",
+        match args.max_frames {
+            Some(m) => format!(" At most {m} frames per sequence."),
+            None => String::new(),
+        }
+    );
+    let p = out.join("bench.md");
+    std::fs::write(&p, &md).with_context(|| format!("cannot write {}", p.display()))?;
+    let json = serde_json::json!({
+        "suite": title,
+        "field_mode": mode,
+        "ablation": args.ablation,
+        "max_frames": args.max_frames,
+        "rows": rows,
+        "means": means(rows),
+    });
+    let p = out.join("bench.json");
+    std::fs::write(&p, serde_json::to_string_pretty(&json)? + "\n")
+        .with_context(|| format!("cannot write {}", p.display()))
 }
 
 /// Runs `sixdope bench`.
@@ -340,44 +625,67 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .name
         .clone()
         .unwrap_or_else(|| args.suite.display().to_string());
+    let configs: Vec<Config> = if args.ablation {
+        Config::ABLATION.to_vec()
+    } else {
+        vec![Config::of_args(&args.field)]
+    };
+    let mode = if configs == [Config::TrackerOnly] {
+        "no field"
+    } else if args.field.sync {
+        "synchronous (--sync)"
+    } else {
+        "asynchronous"
+    };
+    let total = entries.len() * configs.len();
+    let started = std::time::Instant::now();
     let mut rows = Vec::new();
-    for (k, e) in entries.iter().enumerate() {
-        if !args.quiet {
-            eprintln!("[{}/{}] {}", k + 1, entries.len(), e.name);
-        }
-        let row = run_entry(e, &base, &args.out, &args).unwrap_or_else(|err| {
-            eprintln!("warning: {}: {err:#}", e.name);
-            Row {
-                sequence: e.name.clone(),
-                frames: 0,
-                adds_auc: None,
-                add_auc: None,
-                chamfer_cm: None,
-                mean_ms: 0.0,
-                lost: 0,
-                error: Some(format!("{err:#}")),
+    for e in &entries {
+        for &config in &configs {
+            let out = if args.ablation {
+                args.out.join(sanitize(&e.name)).join(config.dir_name())
+            } else {
+                args.out.join(sanitize(&e.name))
+            };
+            // One line per run above the run's own progress bar (two live bars would fight).
+            if !args.quiet {
+                eprintln!(
+                    "[{}/{total}] {} ({}), {:.0} s into the suite",
+                    rows.len() + 1,
+                    e.name,
+                    config.label(),
+                    started.elapsed().as_secs_f64()
+                );
             }
-        });
-        rows.push(row);
-        // Written after every sequence, so an interrupted suite keeps its finished rows.
-        let md = markdown(&title, &rows);
-        std::fs::write(args.out.join("bench.md"), &md)
-            .with_context(|| format!("cannot write {}", args.out.join("bench.md").display()))?;
-        let json = serde_json::json!({ "suite": title, "rows": rows });
-        std::fs::write(
-            args.out.join("bench.json"),
-            serde_json::to_string_pretty(&json)? + "\n",
-        )
-        .with_context(|| format!("cannot write {}", args.out.join("bench.json").display()))?;
+            let row = run_entry(e, &base, &out, config, &args).unwrap_or_else(|err| {
+                eprintln!("warning: {} ({}): {err:#}", e.name, config.label());
+                Row {
+                    sequence: e.name.clone(),
+                    config,
+                    frames: 0,
+                    adds_auc: None,
+                    add_auc: None,
+                    chamfer_cm: None,
+                    mean_ms: 0.0,
+                    lost: 0,
+                    splats: 0,
+                    notes: Vec::new(),
+                    error: Some(format!("{err:#}")),
+                }
+            });
+            rows.push(row);
+            // Written after every run, so an interrupted suite keeps its finished rows.
+            write_tables(&args.out, &title, mode, &rows, &args)?;
+        }
     }
-    println!("{}", markdown(&title, &rows));
+    println!("{}", markdown(&title, &rows, args.ablation));
     println!(
         "tables in {} and {}",
         args.out.join("bench.md").display(),
         args.out.join("bench.json").display()
     );
     if rows.iter().all(|r| r.error.is_some()) {
-        anyhow::bail!("every sequence of the suite failed");
+        anyhow::bail!("every run of the suite failed");
     }
     Ok(())
 }
@@ -399,26 +707,100 @@ mod tests {
         assert!(e.contains(key), "{e}");
     }
 
-    #[test]
-    fn markdown_has_a_mean_row_over_successful_rows() {
-        let ok = |name: &str, adds: f64| Row {
+    fn row(name: &str, config: Config, adds: f64, cd: Option<f64>) -> Row {
+        Row {
             sequence: name.into(),
+            config,
             frames: 10,
             adds_auc: Some(adds),
             add_auc: Some(adds - 5.0),
-            chamfer_cm: None,
+            chamfer_cm: cd,
             mean_ms: 20.0,
             lost: 0,
+            splats: 0,
+            notes: Vec::new(),
             error: None,
-        };
+        }
+    }
+
+    #[test]
+    fn markdown_has_a_mean_row_over_successful_rows() {
+        let ok = |name: &str, adds: f64| row(name, Config::Full, adds, None);
         let mut failed = ok("c", 0.0);
-        failed.error = Some("boom".into());
-        let md = markdown("t", &[ok("a", 90.0), ok("b", 100.0), failed]);
+        failed.error = Some("boom\nsecond line".into());
+        let md = markdown("t", &[ok("a", 90.0), ok("b", 100.0), failed], false);
         assert!(
             md.contains("| **mean** | | 95.00 | 90.00 | – | 20.0 | |"),
             "{md}"
         );
-        assert!(md.contains("failed: boom"));
+        assert!(md.contains("failed: boom second line"));
+        assert!(!md.contains("configuration"));
+    }
+
+    #[test]
+    fn ablation_tables_average_each_configuration_over_its_sequences() {
+        let mut rows = vec![
+            row("a", Config::Basic, 80.0, Some(0.5)),
+            row("a", Config::Full, 90.0, Some(0.3)),
+            row("b", Config::Basic, 70.0, None),
+            row("b", Config::Full, 96.0, Some(0.5)),
+        ];
+        let mut failed = row("c", Config::Full, 0.0, Some(9.0));
+        failed.error = Some("boom".into());
+        rows.push(failed);
+        let m = means(&rows);
+        assert_eq!(m.len(), 2);
+        assert_eq!((m[0].config, m[0].sequences), (Config::Basic, 2));
+        assert_eq!(m[0].adds_auc, Some(75.0));
+        assert_eq!(m[0].chamfer_cm, Some(0.5), "CD over the rows that have one");
+        assert_eq!((m[1].config, m[1].sequences), (Config::Full, 2));
+        assert_eq!(m[1].adds_auc, Some(93.0));
+        assert!((m[1].chamfer_cm.unwrap() - 0.4).abs() < 1e-12);
+        let md = markdown("t", &rows, true);
+        assert!(
+            md.contains("| a | basic | 10 | 80.00 | 75.00 | 0.500 | 20.0 | 0 |"),
+            "{md}"
+        );
+        assert!(
+            md.contains("| full | 2 | 93.00 | 88.00 | 0.400 | 20.0 |"),
+            "{md}"
+        );
+        assert!(md.contains("| c | full | failed: boom"), "{md}");
+    }
+
+    #[test]
+    fn configurations_map_to_the_field_switches() {
+        let base = FieldArgs {
+            sync: true,
+            ..FieldArgs::default()
+        };
+        for c in Config::ABLATION {
+            let a = c.field_args(&base);
+            assert_eq!(Config::of_args(&a), c, "{c:?} round trip");
+            assert!(a.sync, "{c:?} keeps --sync");
+            let f = a.options();
+            assert_eq!(f.is_none(), c == Config::TrackerOnly);
+            if let Some(f) = f {
+                assert_eq!(
+                    f.config.keyframe_selection,
+                    !matches!(c, Config::Basic | Config::NoKfSelection)
+                );
+                assert_eq!(
+                    f.config.vanilla_pruning,
+                    matches!(c, Config::Basic | Config::NoPruning)
+                );
+                assert!(f.worker.manual);
+            }
+        }
+    }
+
+    #[test]
+    fn a_mesh_key_is_the_gt_mesh() {
+        let s: Suite = toml::from_str(
+            "[[sequence]]\nname = \"a\"\npath = \"x\"\nmodel = \"m.xyz\"\nmesh = \"g.obj\"\n",
+        )
+        .expect("parses");
+        assert_eq!(s.sequences[0].gt_mesh.as_deref(), Some("g.obj"));
     }
 
     #[test]

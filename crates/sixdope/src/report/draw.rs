@@ -97,3 +97,16 @@ pub fn overlay_png(
     )?;
     Ok(png)
 }
+
+/// An RGB image as PNG bytes.
+pub fn png(img: &Image<[u8; 3]>) -> anyhow::Result<Vec<u8>> {
+    let buf: Vec<u8> = img.as_slice().iter().flatten().copied().collect();
+    let mut out = Vec::new();
+    image::codecs::png::PngEncoder::new(&mut out).write_image(
+        &buf,
+        img.width() as u32,
+        img.height() as u32,
+        image::ExtendedColorType::Rgb8,
+    )?;
+    Ok(out)
+}

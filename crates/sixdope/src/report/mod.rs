@@ -1,12 +1,15 @@
 //! `OUT/report.html`: one self-contained page (images inline as base64 PNG, charts inline as SVG)
 //! that shows what a tracking run did — frames with the estimated pose drawn, pose and error
-//! curves, ADD / ADD-S accuracy–threshold curves, a timing histogram and the keyframes.
+//! curves, ADD / ADD-S accuracy–threshold curves, a timing histogram, the keyframes, and renders
+//! of the final splat model (`gaussians.ply`) and mesh (`mesh.ply`) from six views.
 //!
-//! It reads what `sixdope track` wrote (`summary.json`, `track.jsonl`, `poses/`), so it can be
-//! made again for any finished or interrupted run.
+//! It reads what `sixdope track` wrote (`summary.json`, `track.jsonl`, `poses/`, and the object
+//! field's `gaussians.ply` / `mesh.ply` when it ran), so it can be made again for any finished or
+//! interrupted run.
 
 mod draw;
 pub mod svg;
+pub mod views;
 
 use std::collections::HashMap;
 use std::fmt::Write as _;
@@ -371,8 +374,147 @@ pub fn write_report(inputs: &ReportInputs<'_>) -> anyhow::Result<PathBuf> {
         html_escape(&kfs.join(", "))
     );
 
+    model_views(&mut h, out);
+
     h.push_str("</body></html>\n");
     let path = out.join("report.html");
     std::fs::write(&path, h).with_context(|| format!("cannot write {}", path.display()))?;
     Ok(path)
+}
+
+/// Pixels of each six-view render (square).
+const VIEW_SIZE: usize = 200;
+
+/// The "Object model" section: `gaussians.ply` and `mesh.ply` from six views, both framed on the
+/// splats' bounds (the mesh's when there are no splats), or a note saying why a render is absent.
+fn model_views(h: &mut String, out: &Path) {
+    h.push_str("<h2>Object model</h2>");
+    let splats_path = out.join("gaussians.ply");
+    let mesh_path = out.join("mesh.ply");
+    let splats = splats_path.is_file().then(|| {
+        sixdope_io::gaussian_ply::read_gaussian_ply(&splats_path)
+            .map(|d| crate::cmd::splat::model_from_ply(&d))
+            .map_err(anyhow::Error::from)
+            .and_then(|m| {
+                m.validate()?;
+                Ok(m)
+            })
+    });
+    let mesh = mesh_path
+        .is_file()
+        .then(|| sixdope_io::mesh::read_mesh(&mesh_path).map_err(anyhow::Error::from));
+    if splats.is_none() && mesh.is_none() {
+        h.push_str(
+            "<p class=\"note\" id=\"no-model\">No object model: the run wrote no <code>gaussians.ply</code> \
+             or <code>mesh.ply</code> (tracker only, e.g. <code>--no-field</code>, or the field made no splats).</p>",
+        );
+        return;
+    }
+    let splat_model = match &splats {
+        Some(Ok(m)) if !m.is_empty() => Some(m),
+        _ => None,
+    };
+    let tri = match &mesh {
+        Some(Ok(m)) if !m.vertices.is_empty() => Some(m),
+        _ => None,
+    };
+    let pts: Vec<sixdope_geom::Vec3> = match (splat_model, tri) {
+        (Some(m), _) => m
+            .means
+            .iter()
+            .map(|p| sixdope_geom::Vec3::new(p[0], p[1], p[2]))
+            .collect(),
+        (None, Some(t)) => t.vertices.clone(),
+        (None, None) => Vec::new(),
+    };
+    let framing = views::robust_bounds(&pts);
+    let camera = views::view_camera(VIEW_SIZE);
+    let (Some((centre, radius)), Ok(camera)) = (framing, camera) else {
+        h.push_str("<p class=\"note\">The model files hold no usable points.</p>");
+        return;
+    };
+    let six = views::six_views(&centre, views::view_distance(radius));
+    let _ = write!(
+        h,
+        "<p>Object frame, views from the six axis directions at {:.0} cm from the centre \
+         ({:.1} cm radius); image down is the object's +z in the side views.</p>",
+        views::view_distance(radius) * 100.0,
+        radius * 100.0
+    );
+    type RenderFn<'a> =
+        Box<dyn Fn(&views::View) -> anyhow::Result<sixdope_geom::Image<[u8; 3]>> + 'a>;
+    let rows: [(&str, &str, &Path, Option<anyhow::Result<RenderFn<'_>>>); 2] = [
+        (
+            "splats",
+            "Splats (gaussians.ply)",
+            &splats_path,
+            splats.as_ref().map(|r| match r {
+                Ok(m) => Ok(
+                    Box::new(move |v: &views::View| views::render_splats(m, &camera, v))
+                        as RenderFn<'_>,
+                ),
+                Err(e) => Err(anyhow::anyhow!("{e:#}")),
+            }),
+        ),
+        (
+            "mesh",
+            "Mesh (mesh.ply)",
+            &mesh_path,
+            mesh.as_ref().map(|r| match r {
+                Ok(m) => {
+                    Ok(
+                        Box::new(move |v: &views::View| Ok(views::render_mesh(m, &camera, v).rgb))
+                            as RenderFn<'_>,
+                    )
+                }
+                Err(e) => Err(anyhow::anyhow!("{e:#}")),
+            }),
+        ),
+    ];
+    for (id, title, path, render) in rows {
+        let _ = write!(h, "<h3>{title}</h3>");
+        let render = match render {
+            None => {
+                let _ = write!(
+                    h,
+                    "<p class=\"note\" id=\"no-{id}\">{} was not written by this run.</p>",
+                    html_escape(&path.display().to_string())
+                );
+                continue;
+            }
+            Some(Err(e)) => {
+                let _ = write!(
+                    h,
+                    "<p class=\"note\" id=\"no-{id}\">cannot read {}: {}</p>",
+                    html_escape(&path.display().to_string()),
+                    html_escape(&format!("{e:#}"))
+                );
+                continue;
+            }
+            Some(Ok(f)) => f,
+        };
+        let _ = write!(h, "<div class=\"sheet\" id=\"{id}-views\">");
+        for v in &six {
+            let img = render(v).and_then(|img| draw::png(&img));
+            match img {
+                Ok(png) => {
+                    let _ = write!(
+                        h,
+                        "<figure><img class=\"view {id}\" src=\"data:image/png;base64,{}\"><figcaption>{id} from {}</figcaption></figure>",
+                        draw::base64(&png),
+                        v.name
+                    );
+                }
+                Err(e) => {
+                    let _ = write!(
+                        h,
+                        "<figure><figcaption>{id} from {}: {}</figcaption></figure>",
+                        v.name,
+                        html_escape(&format!("{e:#}"))
+                    );
+                }
+            }
+        }
+        h.push_str("</div>");
+    }
 }
