@@ -141,6 +141,13 @@ pub struct PropagationConfig {
     pub grow_jump: f64,
     /// Depth-proportional part of the growing step (a slanted surface's steps grow with depth).
     pub grow_jump_rel: f64,
+    /// With colour: largest colour step between 4-neighbours still grown over (sum of the
+    /// absolute RGB differences, 0..765): the growing stops at colour edges too, so that a
+    /// surface touching the object at the same depth (a table, a gripper) is not taken in.
+    pub grow_colour_step: u16,
+    /// Also grow into pixels without a depth reading when the colour continues (the object's
+    /// silhouette often has no depth), carrying the last measured depth along.
+    pub grow_no_depth: bool,
     /// Holes (enclosed non-mask regions) up to this share of the mask's area are filled.
     pub max_hole_frac: f64,
     /// Connected pieces smaller than this share of the largest piece are dropped.
@@ -159,6 +166,8 @@ impl Default for PropagationConfig {
             grow_px: 12,
             grow_jump: 0.004,
             grow_jump_rel: 0.006,
+            grow_colour_step: 60,
+            grow_no_depth: true,
             max_hole_frac: 0.02,
             min_piece_frac: 0.02,
             keep_no_depth: true,
@@ -197,17 +206,19 @@ impl PropagatedMask {
 
 /// Predicts the object's mask in a new frame from the keyframes' surface placed at `t_obj_cam`
 /// (the pose predicted for that frame, camera in object frame), the frame's depth (metres,
-/// 0 = none) and intrinsics; see the module docs for the steps. Never fails: no keyframes, a
-/// pose that puts the object out of view or a depth image of another size than `camera` give an
-/// empty mask with quality 0.
+/// 0 = none), its colour (optional: without it the growing follows depth only) and intrinsics;
+/// see the module docs for the steps. Never fails: no keyframes, a pose that puts the object out
+/// of view or images of another size than `camera` give an empty mask with quality 0.
 pub fn propagate_mask(
     keyframes: &[Keyframe],
     t_obj_cam: &Se3,
     depth: &Image<f32>,
+    rgb: Option<&Image<[u8; 3]>>,
     camera: &PinholeCamera,
     cfg: &PropagationConfig,
 ) -> PropagatedMask {
     let (w, h) = depth.size();
+    let rgb = rgb.filter(|c| c.size() == (w, h));
     if keyframes.is_empty()
         || !t_obj_cam.is_finite()
         || w != camera.width
@@ -275,11 +286,30 @@ pub fn propagate_mask(
         out.keyframes_used = order.len();
         return out;
     }
-    // 2. Classify the support; seeds are depth-consistent support pixels.
+    // 2. The band the region may grow into, and the box around it where background colours
+    //    are sampled.
+    let g = cfg.grow_px;
+    let (gx0, gy0) = (bx0.saturating_sub(g), by0.saturating_sub(g));
+    let (gx1, gy1) = ((bx1 + g).min(w), (by1 + g).min(h));
+    let band = dilate_support(&zmin, w, (gx0, gy0, gx1, gy1), g);
+    let bw = gx1 - gx0;
+    let in_band = |x: usize, y: usize| {
+        x >= gx0 && y >= gy0 && x < gx1 && y < gy1 && band[(y - gy0) * bw + (x - gx0)]
+    };
+    let colour = rgb.map(|c| c.as_slice());
+    let bin = |c: [u8; 3]| {
+        ((c[0] as usize >> 5) << 6) | ((c[1] as usize >> 5) << 3) | (c[2] as usize >> 5)
+    };
+    let mut fg_hist = vec![0u32; 512];
+    let mut bg_hist = vec![0u32; 512];
+    // 3. Classify the support; seeds are depth-consistent support pixels. Confirmed pixels give
+    //    the object's colours, support pixels on the background or occluders and the pixels
+    //    beyond the band the background's.
     let d = depth.as_slice();
     let (confirm, gate) = (cfg.confirm_tol as f32, cfg.gate_tol as f32);
     let mut mask = vec![false; n];
     let mut queue = VecDeque::new();
+    let mut no_depth = Vec::new();
     let (mut support, mut with_depth, mut confirmed) = (0usize, 0usize, 0usize);
     let (mut model_lo, mut model_hi) = (f32::INFINITY, f32::NEG_INFINITY);
     for y in by0..by1 {
@@ -293,46 +323,95 @@ pub fn propagate_mask(
             model_hi = model_hi.max(zmax[i]);
             let z = d[i];
             if !valid_depth(z) {
-                if cfg.keep_no_depth {
-                    mask[i] = true;
-                }
+                no_depth.push(i);
                 continue;
             }
             with_depth += 1;
             if (z - zmin[i]).abs() <= confirm {
                 confirmed += 1;
+                if let Some(c) = colour {
+                    fg_hist[bin(c[i])] += 1;
+                }
             }
             if z >= zmin[i] - gate && z <= zmax[i] + gate {
                 mask[i] = true;
-                queue.push_back(i);
+                queue.push_back((i, z));
+            } else if let Some(c) = colour {
+                bg_hist[bin(c[i])] += 1;
             }
         }
     }
-    // 3. Region growing over depth-continuous pixels within `grow_px` of the support.
-    let g = cfg.grow_px;
-    let (gx0, gy0) = (bx0.saturating_sub(g), by0.saturating_sub(g));
-    let (gx1, gy1) = ((bx1 + g).min(w), (by1 + g).min(h));
-    let band = dilate_support(&zmin, w, (gx0, gy0, gx1, gy1), g);
+    if let Some(c) = colour {
+        let (ox0, oy0) = (gx0.saturating_sub(g), gy0.saturating_sub(g));
+        let (ox1, oy1) = ((gx1 + g).min(w), (gy1 + g).min(h));
+        for y in oy0..oy1 {
+            for x in ox0..ox1 {
+                if !in_band(x, y) {
+                    bg_hist[bin(c[y * w + x])] += 1;
+                }
+            }
+        }
+    }
+    let (n_fg, n_bg) = (
+        fg_hist.iter().map(|&v| v as f64).sum::<f64>(),
+        bg_hist.iter().map(|&v| v as f64).sum::<f64>(),
+    );
+    // Object-like colour: the object's colour likelihood at least the background's (Laplace
+    // smoothed); true without colour or without samples of either.
+    let object_colour = |i: usize| {
+        colour.is_none_or(|c| {
+            if n_fg < 1.0 || n_bg < 1.0 {
+                return true;
+            }
+            let b = bin(c[i]);
+            (fg_hist[b] as f64 + 0.5) / (n_fg + 256.0) >= (bg_hist[b] as f64 + 0.5) / (n_bg + 256.0)
+        })
+    };
+    let colour_step_ok = |a: usize, b: usize| {
+        colour.is_none_or(|c| {
+            let (p, q) = (c[a], c[b]);
+            let diff: u16 = (0..3)
+                .map(|k| (p[k] as i16 - q[k] as i16).unsigned_abs())
+                .sum();
+            diff <= cfg.grow_colour_step
+        })
+    };
+    if cfg.keep_no_depth {
+        for i in no_depth {
+            if object_colour(i) {
+                mask[i] = true;
+                queue.push_back((i, zmin[i]));
+            }
+        }
+    }
+    // 4. Region growing over depth-continuous, object-coloured pixels of the band.
     let (lo, hi) = (model_lo - gate, model_hi + gate);
-    let bw = gx1 - gx0;
-    let in_band = |x: usize, y: usize| band[(y - gy0) * bw + (x - gx0)];
-    while let Some(i) = queue.pop_front() {
+    // Without colour there is nothing to follow through pixels without depth.
+    let grow_no_depth = cfg.grow_no_depth && colour.is_some();
+    while let Some((i, zp)) = queue.pop_front() {
         let (x, y) = (i % w, i / w);
-        let zp = d[i];
         let step = cfg.grow_jump as f32 + cfg.grow_jump_rel as f32 * zp;
         let mut try_px = |xq: usize, yq: usize| {
-            if xq < gx0 || yq < gy0 || xq >= gx1 || yq >= gy1 {
+            if !in_band(xq, yq) {
                 return;
             }
             let q = yq * w + xq;
-            if mask[q] || zmin[q].is_finite() || !in_band(xq, yq) {
+            if mask[q] || zmin[q].is_finite() {
                 // Support pixels were classified already.
                 return;
             }
+            if !colour_step_ok(i, q) || !object_colour(q) {
+                return;
+            }
             let zq = d[q];
-            if valid_depth(zq) && (zq - zp).abs() <= step && zq >= lo && zq <= hi {
+            if valid_depth(zq) {
+                if (zq - zp).abs() <= step && zq >= lo && zq <= hi {
+                    mask[q] = true;
+                    queue.push_back((q, zq));
+                }
+            } else if grow_no_depth {
                 mask[q] = true;
-                queue.push_back(q);
+                queue.push_back((q, zp));
             }
         };
         if x > 0 {
@@ -344,7 +423,7 @@ pub fn propagate_mask(
         }
         try_px(x, y + 1);
     }
-    // 4. Small holes filled, specks dropped (within the grown box).
+    // 5. Small holes filled, specks dropped (within the grown box).
     let area = mask.iter().filter(|&&m| m).count();
     let rect = (gx0, gy0, gx1, gy1);
     let max_hole = (cfg.max_hole_frac * area as f64).round() as usize;
@@ -572,19 +651,19 @@ mod tests {
         let (d1, m1) = scene(160.0 + 0.02 * 300.0 / 0.5, 120.0);
         let exact = Se3::from_translation(Vec3::new(-0.02, 0.0, 0.0));
         let cfg = PropagationConfig::default();
-        let p = propagate_mask(std::slice::from_ref(&kf), &exact, &d1, &cam(), &cfg);
+        let p = propagate_mask(std::slice::from_ref(&kf), &exact, &d1, None, &cam(), &cfg);
         let iou = p.mask.iou(&m1);
         assert!(iou > 0.97, "IoU {iou}");
         assert!(p.quality > 0.95, "quality {}", p.quality);
         // A prediction 1 cm off: the region growing still snaps to the depth edges.
         let off = Se3::from_translation(Vec3::new(-0.01, 0.005, 0.0));
-        let p = propagate_mask(std::slice::from_ref(&kf), &off, &d1, &cam(), &cfg);
+        let p = propagate_mask(std::slice::from_ref(&kf), &off, &d1, None, &cam(), &cfg);
         let iou = p.mask.iou(&m1);
         assert!(iou > 0.95, "IoU {iou} with a 1 cm prediction error");
         // 2.5 cm off: part of the support falls on the wall (quality drops), and the face's far
         // side lies beyond the growing band.
         let far = Se3::from_translation(Vec3::new(-0.045, 0.0, 0.0));
-        let p = propagate_mask(std::slice::from_ref(&kf), &far, &d1, &cam(), &cfg);
+        let p = propagate_mask(std::slice::from_ref(&kf), &far, &d1, None, &cam(), &cfg);
         let iou = p.mask.iou(&m1);
         assert!(
             iou > 0.8 && iou < 0.95,
@@ -605,7 +684,7 @@ mod tests {
                 }
             }
         }
-        let p = propagate_mask(std::slice::from_ref(&kf), &exact, &d2, &cam(), &cfg);
+        let p = propagate_mask(std::slice::from_ref(&kf), &exact, &d2, None, &cam(), &cfg);
         let visible = Image::from_fn(W, H, |x, y| m1[(x, y)] && !occ(x, y));
         let iou = p.mask.iou(&visible);
         assert!(iou > 0.95, "IoU {iou} with the visible part");
@@ -617,7 +696,7 @@ mod tests {
         let (d0, m0) = scene(160.0, 120.0);
         let kf = keyframe(&d0, &m0, Se3::identity());
         let cfg = PropagationConfig::default();
-        let p = propagate_mask(&[], &Se3::identity(), &d0, &cam(), &cfg);
+        let p = propagate_mask(&[], &Se3::identity(), &d0, None, &cam(), &cfg);
         assert_eq!(p.mask.count(), 0);
         assert_eq!(p.quality, 0.0);
         // Object behind the camera.
@@ -625,20 +704,21 @@ mod tests {
             Mat3::from_diagonal(&Vec3::new(1.0, -1.0, -1.0)),
             Vec3::zeros(),
         );
-        let p = propagate_mask(std::slice::from_ref(&kf), &behind, &d0, &cam(), &cfg);
+        let p = propagate_mask(std::slice::from_ref(&kf), &behind, &d0, None, &cam(), &cfg);
         assert_eq!(p.mask.count(), 0);
         let small = Image::filled(10, 10, 0.5f32);
         let p = propagate_mask(
             std::slice::from_ref(&kf),
             &Se3::identity(),
             &small,
+            None,
             &cam(),
             &cfg,
         );
         assert_eq!(p.mask.size(), (10, 10));
         assert_eq!(p.mask.count(), 0);
         let nan = Se3::from_translation(Vec3::new(f64::NAN, 0.0, 0.0));
-        let p = propagate_mask(std::slice::from_ref(&kf), &nan, &d0, &cam(), &cfg);
+        let p = propagate_mask(std::slice::from_ref(&kf), &nan, &d0, None, &cam(), &cfg);
         assert_eq!(p.mask.count(), 0);
     }
 

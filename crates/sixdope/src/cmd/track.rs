@@ -11,6 +11,14 @@
 //! `OUT/mesh.ply` (TSDF fusion of its rendered depth at the keyframes). Every run ends with the
 //! self-contained `OUT/report.html` (`--no-report` skips it). `--realtime FPS` releases the
 //! frames at a wall-clock rate and the tracker takes the newest one, dropping the rest.
+//!
+//! Live use, first mask only (`--masks first`, `--first-mask-only`, or a mask folder holding a
+//! single mask such as `masks_first_frame`): every later mask is propagated here, outside the
+//! tracker, by `sixdope_track::mask::propagate_mask` at the constant-velocity prediction of the
+//! frame's pose; the same mask goes to the tracker and, for keyframes, to the object field. The
+//! masks are written to `OUT/masks/<stem>.png` (0/255) as frames are done; `track.jsonl` gets
+//! each frame's mask quality and, against reference masks (`--mask-ref DIR`, else the
+//! sequence's own), its IoU, summarised in `summary.json` (`masks`).
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -18,9 +26,10 @@ use std::sync::mpsc;
 use std::time::Instant;
 
 use anyhow::Context;
-use sixdope_geom::{ObjectInCamera, Vec3};
+use sixdope_geom::{Image, ObjectInCamera, Vec3};
 use sixdope_io::sequence::{Format, OpenOptions, Sequence, open_sequence};
 use sixdope_track::field::{FieldConfig, WorkerConfig};
+use sixdope_track::mask::{ConstantVelocity, PropagationConfig, propagate_mask};
 use sixdope_track::{FrameInput, TrackStatus, Tracker, TrackerConfig};
 
 mod field_run;
@@ -40,9 +49,16 @@ pub struct Args {
     /// Object to track in multi-object layouts (e.g. a YCB-V object name).
     #[arg(long)]
     pub object: Option<String>,
-    /// Mask folder instead of the layout's default (relative to SEQ or absolute).
+    /// Mask folder instead of the layout's default (relative to SEQ or absolute), or `first`:
+    /// the layout's masks, first frame only. With `first`, or a folder holding a single mask
+    /// (e.g. `masks_first_frame`), later masks are propagated from the tracker's keyframes and
+    /// written to `OUT/masks/`.
     #[arg(long)]
     pub masks: Option<PathBuf>,
+    /// Reference masks for the propagated masks' IoU (relative to SEQ or absolute); default:
+    /// the sequence's own masks when it has them, else `SEQ/masks/`.
+    #[arg(long, value_name = "DIR")]
+    pub mask_ref: Option<PathBuf>,
     /// Ground-truth pose folder instead of the layout's default (relative to SEQ or absolute).
     #[arg(long)]
     pub poses: Option<PathBuf>,
@@ -58,7 +74,8 @@ pub struct Args {
     /// Model for ADD / ADD-S: a points file (`.xyz`) or a mesh (`.obj`, `.ply`, `.stl`).
     #[arg(long)]
     pub eval: Option<PathBuf>,
-    /// Use only the first frame's mask (live use); later masks are predicted by the tracker.
+    /// Use only the first frame's mask (live use) and propagate it (as `--masks first`, or with
+    /// `--masks DIR` only that folder's first mask).
     #[arg(long)]
     pub first_mask_only: bool,
     /// Also optimize non-fixed keyframes in every frame's pose graph.
@@ -198,6 +215,47 @@ pub struct Summary {
     pub field: Option<FieldSummary>,
     /// Real-time figures of a `--realtime FPS` run.
     pub realtime: Option<RealtimeSummary>,
+    /// What the mask propagation did, when it ran.
+    pub masks: Option<MaskSummary>,
+}
+
+/// Mask propagation of a run (first mask only), as written to `summary.json`.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct MaskSummary {
+    /// Where the masks were written (`OUT/masks/<stem>.png`, 0/255).
+    pub dir: String,
+    /// Frames whose mask was propagated (all but the first).
+    pub propagated: usize,
+    /// Mask files written (including the given first mask).
+    pub written: usize,
+    /// Mean quality (share of the projected support confirmed by depth, 0..1).
+    pub mean_quality: f64,
+    /// Lowest quality of a frame.
+    pub min_quality: f64,
+    /// Mean propagation time per frame, milliseconds.
+    pub mean_ms: f64,
+    /// What the IoU is measured against (a folder, or the sequence's own masks).
+    pub reference: Option<String>,
+    /// Propagated frames with a reference mask.
+    pub iou_frames: usize,
+    /// Mean IoU of the propagated masks with the reference.
+    pub mean_iou: Option<f64>,
+    /// Lowest IoU of a frame.
+    pub min_iou: Option<f64>,
+    /// Share of the frames with IoU >= 0.85.
+    pub share_iou_085: Option<f64>,
+    /// Problems met (unreadable reference masks, unwritable files), at most 50.
+    pub warnings: Vec<String>,
+}
+
+/// How masks are propagated when only the first is used (`RunOptions::first_mask_only`).
+#[derive(Debug, Clone, Default)]
+pub struct MaskOptions {
+    /// Propagation settings.
+    pub config: PropagationConfig,
+    /// Folder of reference masks (`<stem>.png`) for the IoU; without it the frames' own masks
+    /// (hidden from the tracker) are the reference where the sequence has them.
+    pub reference: Option<PathBuf>,
 }
 
 /// Opens the sequence named by `args`.
@@ -209,10 +267,76 @@ pub fn open(args: &Args) -> anyhow::Result<Box<dyn Sequence>> {
     let opts = OpenOptions {
         format,
         object: args.object.clone(),
-        masks_dir: args.masks.clone(),
+        masks_dir: masks_folder(args),
         poses_dir: args.poses.clone(),
     };
     open_sequence(&args.seq, &opts).with_context(|| format!("opening {}", args.seq.display()))
+}
+
+/// `true` when `--masks` names the keyword `first` (and no folder of that name exists).
+fn masks_first(args: &Args) -> bool {
+    args.masks
+        .as_deref()
+        .is_some_and(|p| p == Path::new("first") && !p.exists() && !args.seq.join(p).exists())
+}
+
+/// The mask folder asked for by `--masks` (`None` for the layout's default or `first`).
+fn masks_folder(args: &Args) -> Option<PathBuf> {
+    if masks_first(args) {
+        None
+    } else {
+        args.masks.clone()
+    }
+}
+
+/// A folder given on the command line: as given when it exists, else inside the sequence.
+fn resolve_dir(seq: &Path, p: &Path) -> PathBuf {
+    if p.exists() || p.is_absolute() {
+        p.to_path_buf()
+    } else {
+        seq.join(p)
+    }
+}
+
+/// Number of mask images (`.png`, `.jpg`, `.jpeg`) in a folder (0 when it cannot be read).
+fn count_mask_files(dir: &Path) -> usize {
+    std::fs::read_dir(dir).map_or(0, |rd| {
+        rd.filter_map(Result::ok)
+            .filter(|e| {
+                let p = e.path();
+                p.is_file()
+                    && p.extension().and_then(|x| x.to_str()).is_some_and(|x| {
+                        matches!(x.to_ascii_lowercase().as_str(), "png" | "jpg" | "jpeg")
+                    })
+            })
+            .count()
+    })
+}
+
+/// Whether a run propagates masks (`--first-mask-only`, `--masks first`, or a mask folder
+/// holding a single mask) and, when it does, the reference folder for the IoU.
+fn mask_mode(args: &Args) -> (bool, Option<PathBuf>) {
+    let single = match masks_folder(args) {
+        Some(p) => count_mask_files(&resolve_dir(&args.seq, &p)) == 1,
+        None => {
+            let d = args.seq.join("masks");
+            args.object.is_none() && d.is_dir() && count_mask_files(&d) == 1
+        }
+    };
+    let propagate = args.first_mask_only || masks_first(args) || single;
+    let reference = match &args.mask_ref {
+        Some(p) => Some(resolve_dir(&args.seq, p)),
+        // A single-mask folder hides the other frames' masks: default to the sequence's own.
+        None if propagate && single => {
+            let own = match &args.object {
+                Some(o) => args.seq.join("masks").join(o),
+                None => args.seq.join("masks"),
+            };
+            (own.is_dir() && count_mask_files(&own) > 1).then_some(own)
+        }
+        None => None,
+    };
+    (propagate, reference)
 }
 
 /// Loads model points for ADD / ADD-S from a `.xyz` points file or a mesh.
@@ -443,10 +567,81 @@ fn median(v: &[f64]) -> f64 {
 }
 
 /// Tracks `seq` over `opts.indices`, writing poses, the per-frame log and the summary into `out`.
-/// Frames that cannot be read are skipped with a warning; tracking goes on.
+/// Frames that cannot be read are skipped with a warning; tracking goes on. With
+/// `opts.first_mask_only`, masks are propagated with the default [`MaskOptions`].
 pub fn track_sequence(
     seq: Box<dyn Sequence>,
     opts: &RunOptions,
+    out: &Path,
+) -> anyhow::Result<RunOutput> {
+    track_sequence_with_masks(seq, opts, &MaskOptions::default(), out)
+}
+
+/// A mask read from a reference folder: `None` when the frame has none, an error message when
+/// the file cannot be read.
+type RefMask = Option<Result<Image<bool>, String>>;
+
+/// `DIR/<stem>.png` (or `.jpg`, `.jpeg`) as a mask.
+fn read_ref_mask(dir: &Path, stem: &str) -> RefMask {
+    ["png", "jpg", "jpeg"].iter().find_map(|ext| {
+        let p = dir.join(format!("{stem}.{ext}"));
+        p.is_file().then(|| {
+            sixdope_io::image_io::read_mask(&p).map_err(|e| format!("{}: {e}", p.display()))
+        })
+    })
+}
+
+/// Per-run bookkeeping of the propagated masks.
+#[derive(Default)]
+struct MaskStats {
+    quality: Vec<f64>,
+    iou: Vec<f64>,
+    ms: Vec<f64>,
+    written: usize,
+    warnings: Vec<String>,
+}
+
+impl MaskStats {
+    fn warn(&mut self, bar: &indicatif::ProgressBar, msg: String) {
+        bar.suspend(|| eprintln!("warning: masks: {msg}"));
+        if self.warnings.len() < 50 {
+            self.warnings.push(msg);
+        }
+    }
+
+    fn summary(self, dir: &Path, reference: Option<String>) -> MaskSummary {
+        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
+        let min = |v: &[f64]| v.iter().copied().fold(f64::INFINITY, f64::min);
+        let r3 = |x: f64| (x * 1000.0).round() / 1000.0;
+        let has_iou = !self.iou.is_empty();
+        MaskSummary {
+            dir: dir.display().to_string(),
+            propagated: self.quality.len(),
+            written: self.written,
+            mean_quality: r3(mean(&self.quality)),
+            min_quality: if self.quality.is_empty() {
+                0.0
+            } else {
+                r3(min(&self.quality))
+            },
+            mean_ms: (mean(&self.ms) * 100.0).round() / 100.0,
+            reference,
+            iou_frames: self.iou.len(),
+            mean_iou: has_iou.then(|| r3(mean(&self.iou))),
+            min_iou: has_iou.then(|| r3(min(&self.iou))),
+            share_iou_085: has_iou.then(|| {
+                r3(self.iou.iter().filter(|&&x| x >= 0.85).count() as f64 / self.iou.len() as f64)
+            }),
+            warnings: self.warnings,
+        }
+    }
+}
+
+/// [`track_sequence`] with explicit mask-propagation settings (used when `opts.first_mask_only`).
+pub fn track_sequence_with_masks(
+    seq: Box<dyn Sequence>,
+    opts: &RunOptions,
+    mopts: &MaskOptions,
     out: &Path,
 ) -> anyhow::Result<RunOutput> {
     let poses_dir = out.join("poses");
@@ -457,6 +652,12 @@ pub fn track_sequence(
         std::fs::File::create(&log_path)
             .with_context(|| format!("creating {}", log_path.display()))?,
     );
+    let propagate = opts.first_mask_only;
+    let masks_dir = out.join("masks");
+    if propagate {
+        std::fs::create_dir_all(&masks_dir)
+            .with_context(|| format!("creating {}", masks_dir.display()))?;
+    }
     let name = seq.name();
     let stems: Vec<String> = opts
         .indices
@@ -491,6 +692,7 @@ pub fn track_sequence(
         adds_auc: None,
         field: None,
         realtime: None,
+        masks: None,
     };
     let mut rerun = RerunSink::open(opts.rerun.as_ref())?;
     let mut field = opts
@@ -500,20 +702,35 @@ pub fn track_sequence(
     let mut times = Vec::new();
     let mut poses = Vec::new();
     let mut gt = Vec::new();
+    let mut mstats = MaskStats::default();
+    let mut velocity = ConstantVelocity::new();
     let wall = Instant::now();
     // Decode ahead on a second thread while the tracker works; in real-time mode the thread
-    // takes the newest released frame only when the tracker asks for one.
+    // takes the newest released frame only when the tracker asks for one. It also reads the
+    // reference masks. A third thread writes the propagated masks.
     let (tx, rx) = mpsc::sync_channel(3);
     let (req_tx, req_rx) = mpsc::channel::<()>();
+    let (mask_tx, mask_rx) = mpsc::channel::<(PathBuf, Image<bool>)>();
     let indices = opts.indices.clone();
     let realtime = opts.realtime;
     let mut rt_source_counts = (0usize, 0usize);
     let mut latencies = Vec::new();
+    let ref_dir = if propagate {
+        mopts.reference.clone()
+    } else {
+        None
+    };
+    let ref_stems = stems.clone();
     let result: anyhow::Result<Option<Box<dyn Sequence>>> = std::thread::scope(|s| {
+        let rx = rx;
+        let reference = move |k: usize| -> RefMask {
+            let dir = ref_dir.as_deref()?;
+            read_ref_mask(dir, ref_stems.get(k)?)
+        };
         let decoder = s.spawn(move || -> anyhow::Result<Option<Box<dyn Sequence>>> {
             let Some(fps) = realtime else {
                 for (k, &i) in indices.iter().enumerate() {
-                    if tx.send((k, seq.frame(i), None)).is_err() {
+                    if tx.send((k, seq.frame(i), None, reference(k))).is_err() {
                         break;
                     }
                 }
@@ -535,9 +752,10 @@ pub fn track_sequence(
                             k,
                             Ok(sf.frame),
                             Some((sf.captured, src.released(), src.dropped())),
+                            reference(k),
                         )
                     }
-                    Err(e) => (last_k.min(n_frames.saturating_sub(1)), Err(e), None),
+                    Err(e) => (last_k.min(n_frames.saturating_sub(1)), Err(e), None, None),
                 };
                 if tx.send(item).is_err() {
                     break;
@@ -545,133 +763,251 @@ pub fn track_sequence(
             }
             Ok(None)
         });
+        let writer = s.spawn(move || -> Vec<String> {
+            let mut errors = Vec::new();
+            for (path, mask) in mask_rx {
+                if let Err(e) = sixdope_io::image_io::write_mask_png(&path, &mask) {
+                    errors.push(format!("cannot write {}: {e}", path.display()));
+                }
+            }
+            errors
+        });
         let mut first = true;
-        loop {
-            let _ = req_tx.send(());
-            let Ok((k, frame, rt)) = rx.recv() else { break };
-            if let Some((_, released, dropped)) = rt {
-                rt_source_counts = (released, dropped);
-            }
-            let stem = stems[k].clone();
-            let (res, status_str) = match frame {
-                Ok(f) => {
-                    if let Some(g) = f.gt_pose {
-                        gt.push((stem.clone(), g));
-                    }
-                    let mask = if opts.first_mask_only && !first {
-                        None
-                    } else {
-                        f.mask.as_ref()
-                    };
-                    if first && mask.is_none() {
-                        bar.suspend(|| {
-                            eprintln!(
-                                "warning: frame {stem} has no mask: the object is not defined yet"
-                            )
+        let mut main_loop = || -> anyhow::Result<()> {
+            loop {
+                let _ = req_tx.send(());
+                let Ok((k, frame, rt, ref_mask)) = rx.recv() else {
+                    break;
+                };
+                if let Some((_, released, dropped)) = rt {
+                    rt_source_counts = (released, dropped);
+                }
+                let stem = stems[k].clone();
+                let index = opts.indices[k];
+                let mut mask_fields = None;
+                let (res, status_str) = match frame {
+                    Ok(f) => {
+                        if let Some(g) = f.gt_pose {
+                            gt.push((stem.clone(), g));
+                        }
+                        // The mask handed to the tracker: the given one, or (propagating, after
+                        // the first frame) the one predicted from the keyframes.
+                        let t_mask = Instant::now();
+                        let propagated = if propagate && !first {
+                            velocity.predict(index).map(|p| {
+                                propagate_mask(
+                                    tracker.keyframes(),
+                                    &p,
+                                    &f.depth,
+                                    Some(&f.rgb),
+                                    &f.camera,
+                                    &mopts.config,
+                                )
+                            })
+                        } else {
+                            None
+                        };
+                        let ms_mask = t_mask.elapsed().as_secs_f64() * 1e3;
+                        let mask = if propagate && !first {
+                            propagated.as_ref().map(|p| &p.mask)
+                        } else {
+                            f.mask.as_ref()
+                        };
+                        if propagate && first && mask.is_none_or(|m| m.count() == 0) {
+                            anyhow::bail!(
+                                "frame {stem}: {} first mask: nothing to track (mask propagation \
+                                 needs the object's mask in the first frame tracked)",
+                                if mask.is_none() { "no" } else { "an empty" }
+                            );
+                        }
+                        if first && mask.is_none() {
+                            bar.suspend(|| {
+                                eprintln!(
+                                    "warning: frame {stem} has no mask: the object is not defined yet"
+                                )
+                            });
+                        }
+                        let r = tracker.process(&FrameInput {
+                            index,
+                            rgb: &f.rgb,
+                            depth: &f.depth,
+                            mask,
+                            camera: &f.camera,
                         });
-                    }
-                    let r = tracker.process(&FrameInput {
-                        index: opts.indices[k],
-                        rgb: &f.rgb,
-                        depth: &f.depth,
-                        mask,
-                        camera: &f.camera,
-                    });
-                    let index = opts.indices[k];
-                    let tracked = !tracker.keyframes().is_empty();
-                    rerun.frame(
-                        index,
-                        &stem,
-                        &f,
-                        mask,
-                        tracked.then_some(&r.pose),
-                        r.status.as_str(),
-                        r.ms,
-                        &bar,
-                    );
-                    if r.keyframe {
-                        rerun.keyframes(index, &tracker, &f.camera, &bar);
-                    }
-                    if let Some(fr) = field.as_mut() {
+                        if propagate {
+                            // Reference: the folder's mask, else the sequence's own (hidden
+                            // from the tracker).
+                            let reference = match ref_mask {
+                                Some(Ok(m)) => Some(m),
+                                Some(Err(e)) => {
+                                    mstats.warn(&bar, e);
+                                    None
+                                }
+                                None if !first => f.mask.clone(),
+                                None => None,
+                            };
+                            let iou = match (mask, &reference) {
+                                (Some(m), Some(r)) if m.size() == r.size() => Some(m.iou(r)),
+                                (Some(_), Some(r)) => {
+                                    mstats.warn(
+                                        &bar,
+                                        format!(
+                                            "frame {stem}: reference mask is {}x{}, the frame {}x{}",
+                                            r.width(),
+                                            r.height(),
+                                            f.depth.width(),
+                                            f.depth.height()
+                                        ),
+                                    );
+                                    None
+                                }
+                                _ => None,
+                            };
+                            if let Some(p) = &propagated {
+                                mstats.quality.push(p.quality);
+                                mstats.ms.push(ms_mask);
+                                if let Some(i) = iou {
+                                    mstats.iou.push(i);
+                                }
+                            }
+                            if let Some(m) = mask {
+                                let path = masks_dir.join(format!("{stem}.png"));
+                                if mask_tx.send((path, m.clone())).is_ok() {
+                                    mstats.written += 1;
+                                }
+                            }
+                            mask_fields = Some(serde_json::json!({
+                                "mask": if propagated.is_some() { "propagated" } else if mask.is_some() { "given" } else { "none" },
+                                "mask_px": mask.map_or(0, |m| m.count()),
+                                "mask_quality": propagated.as_ref().map(|p| (p.quality * 1000.0).round() / 1000.0),
+                                "mask_support_iou": propagated.as_ref().map(|p| (p.support_iou * 1000.0).round() / 1000.0),
+                                "mask_iou": iou.map(|i| (i * 1000.0).round() / 1000.0),
+                                "ms_mask": (ms_mask * 100.0).round() / 100.0,
+                            }));
+                        }
+                        let tracked = !tracker.keyframes().is_empty();
+                        rerun.frame(
+                            index,
+                            &stem,
+                            &f,
+                            mask,
+                            tracked.then_some(&r.pose),
+                            r.status.as_str(),
+                            r.ms,
+                            &bar,
+                        );
                         if r.keyframe {
-                            fr.send_keyframe(&tracker, index, &f, mask, &r.pose);
+                            rerun.keyframes(index, &tracker, &f.camera, &bar);
                         }
-                        if let Some(model) = fr.update(&mut tracker, &bar) {
-                            rerun.round(index, &model, &f.camera, &r.pose, &bar);
+                        if let Some(fr) = field.as_mut() {
+                            if r.keyframe {
+                                fr.send_keyframe(&tracker, index, &f, mask, &r.pose);
+                            }
+                            if let Some(model) = fr.update(&mut tracker, &bar) {
+                                rerun.round(index, &model, &f.camera, &r.pose, &bar);
+                            }
+                        }
+                        match r.status {
+                            TrackStatus::Ok => velocity.push(index, *r.pose.inverse().se3()),
+                            TrackStatus::Relocalized => {
+                                // No velocity across a loss.
+                                velocity.push(index, *r.pose.inverse().se3());
+                                velocity.reset_velocity();
+                            }
+                            TrackStatus::Lost => {}
+                        }
+                        if tracker.keyframes().is_empty() {
+                            // Not initialised: no pose to report yet.
+                        } else {
+                            first = false;
+                        }
+                        let s = r.status.as_str();
+                        (r, s)
+                    }
+                    Err(e) => {
+                        bar.suspend(|| eprintln!("warning: skipping frame {stem}: {e}"));
+                        summary.skipped_frames.push(stem.clone());
+                        (tracker.skip(&e.to_string()), "skipped")
+                    }
+                };
+                summary.frames += 1;
+                match (status_str, res.status) {
+                    ("skipped", _) => {}
+                    (_, TrackStatus::Ok) => summary.ok += 1,
+                    (_, TrackStatus::Relocalized) => summary.relocalized += 1,
+                    (_, TrackStatus::Lost) => {
+                        summary.lost_frames.push(stem.clone());
+                        if let Some(r) = &res.reason {
+                            bar.suspend(|| eprintln!("warning: frame {stem} lost: {r}"));
                         }
                     }
-                    if tracker.keyframes().is_empty() {
-                        // Not initialised: no pose to report yet.
-                    } else {
-                        first = false;
-                    }
-                    let s = r.status.as_str();
-                    (r, s)
                 }
-                Err(e) => {
-                    bar.suspend(|| eprintln!("warning: skipping frame {stem}: {e}"));
-                    summary.skipped_frames.push(stem.clone());
-                    (tracker.skip(&e.to_string()), "skipped")
+                if status_str != "skipped" {
+                    times.push(res.ms);
                 }
-            };
-            summary.frames += 1;
-            match (status_str, res.status) {
-                ("skipped", _) => {}
-                (_, TrackStatus::Ok) => summary.ok += 1,
-                (_, TrackStatus::Relocalized) => summary.relocalized += 1,
-                (_, TrackStatus::Lost) => {
-                    summary.lost_frames.push(stem.clone());
-                    if let Some(r) = &res.reason {
-                        bar.suspend(|| eprintln!("warning: frame {stem} lost: {r}"));
-                    }
+                if status_str == "skipped"
+                    && let Some(fr) = field.as_mut()
+                {
+                    let _ = fr.update(&mut tracker, &bar);
                 }
+                let has_pose = !tracker.keyframes().is_empty();
+                if has_pose {
+                    let path = poses_dir.join(format!("{stem}.txt"));
+                    sixdope_io::pose::write_pose(&path, &res.pose)?;
+                    poses.push((stem.clone(), res.pose));
+                }
+                let mut line = serde_json::json!({
+                    "stem": stem,
+                    "index": index,
+                    "status": status_str,
+                    "inliers": res.inliers,
+                    "features": res.features,
+                    "support": (res.support * 1000.0).round() / 1000.0,
+                    "keyframe": res.keyframe,
+                    "keyframes_used": res.keyframes_used,
+                    "ms": (res.ms * 100.0).round() / 100.0,
+                    "ms_observe": (res.ms_observe * 100.0).round() / 100.0,
+                    "ms_match": (res.ms_match * 100.0).round() / 100.0,
+                    "ms_graph": (res.ms_graph * 100.0).round() / 100.0,
+                    "reason": res.reason,
+                });
+                if let (Some(serde_json::Value::Object(m)), Some(l)) =
+                    (mask_fields, line.as_object_mut())
+                {
+                    l.extend(m);
+                }
+                writeln!(log, "{line}")
+                    .with_context(|| format!("writing {}", log_path.display()))?;
+                log.flush()
+                    .with_context(|| format!("writing {}", log_path.display()))?;
+                bar.set_message(format!(
+                    "{} keyframes, {:.1} ms/frame",
+                    tracker.keyframes().len(),
+                    times.iter().sum::<f64>() / times.len().max(1) as f64
+                ));
+                if let Some((captured, _, _)) = rt {
+                    latencies.push(captured.elapsed().as_secs_f64() * 1e3);
+                }
+                bar.inc(1);
             }
-            if status_str != "skipped" {
-                times.push(res.ms);
-            }
-            if status_str == "skipped"
-                && let Some(fr) = field.as_mut()
-            {
-                let _ = fr.update(&mut tracker, &bar);
-            }
-            let has_pose = !tracker.keyframes().is_empty();
-            if has_pose {
-                let path = poses_dir.join(format!("{stem}.txt"));
-                sixdope_io::pose::write_pose(&path, &res.pose)?;
-                poses.push((stem.clone(), res.pose));
-            }
-            let line = serde_json::json!({
-                "stem": stem,
-                "index": opts.indices[k],
-                "status": status_str,
-                "inliers": res.inliers,
-                "features": res.features,
-                "support": (res.support * 1000.0).round() / 1000.0,
-                "keyframe": res.keyframe,
-                "keyframes_used": res.keyframes_used,
-                "ms": (res.ms * 100.0).round() / 100.0,
-                "ms_observe": (res.ms_observe * 100.0).round() / 100.0,
-                "ms_match": (res.ms_match * 100.0).round() / 100.0,
-                "ms_graph": (res.ms_graph * 100.0).round() / 100.0,
-                "reason": res.reason,
-            });
-            writeln!(log, "{line}").with_context(|| format!("writing {}", log_path.display()))?;
-            log.flush()
-                .with_context(|| format!("writing {}", log_path.display()))?;
-            bar.set_message(format!(
-                "{} keyframes, {:.1} ms/frame",
-                tracker.keyframes().len(),
-                times.iter().sum::<f64>() / times.len().max(1) as f64
-            ));
-            if let Some((captured, _, _)) = rt {
-                latencies.push(captured.elapsed().as_secs_f64() * 1e3);
-            }
-            bar.inc(1);
-        }
+            Ok(())
+        };
+        let looped = main_loop();
+        // Unblock and join the helper threads whether or not the loop failed.
         drop(req_tx);
-        decoder
+        drop(rx);
+        drop(mask_tx);
+        let decoded = decoder
             .join()
-            .map_err(|_| anyhow::anyhow!("the frame decoding thread panicked"))?
+            .map_err(|_| anyhow::anyhow!("the frame decoding thread panicked"))?;
+        let write_errors = writer
+            .join()
+            .map_err(|_| anyhow::anyhow!("the mask writing thread panicked"))?;
+        for e in write_errors {
+            mstats.warn(&bar, e);
+        }
+        looped?;
+        decoded
     });
     let seq = result?;
     bar.finish_and_clear();
@@ -679,6 +1015,14 @@ pub fn track_sequence(
     summary.mean_ms = times.iter().sum::<f64>() / times.len().max(1) as f64;
     summary.median_ms = median(&times);
     summary.mean_wall_ms = wall.elapsed().as_secs_f64() * 1e3 / summary.frames.max(1) as f64;
+    if propagate {
+        let reference = mopts
+            .reference
+            .as_ref()
+            .map(|p| p.display().to_string())
+            .or_else(|| (!mstats.iou.is_empty()).then(|| "the sequence's masks".to_string()));
+        summary.masks = Some(mstats.summary(&masks_dir, reference));
+    }
     if let Some(fps) = opts.realtime {
         let secs = wall.elapsed().as_secs_f64();
         let processed = latencies.len();
@@ -702,6 +1046,24 @@ pub fn track_sequence(
         gt,
         seq,
     })
+}
+
+/// Prints what the mask propagation did (nothing when it was off).
+pub fn print_masks(m: Option<&MaskSummary>) {
+    let Some(m) = m else { return };
+    println!(
+        "masks: {} propagated, {} written to {}, quality {:.3} mean ({:.3} min), {:.1} ms/frame",
+        m.propagated, m.written, m.dir, m.mean_quality, m.min_quality, m.mean_ms
+    );
+    match (m.mean_iou, m.min_iou, m.share_iou_085) {
+        (Some(mean), Some(min), Some(share)) => println!(
+            "mask IoU vs {}: mean {mean:.3}, min {min:.3}, {:.1}% of {} frames >= 0.85",
+            m.reference.as_deref().unwrap_or("reference"),
+            share * 100.0,
+            m.iou_frames
+        ),
+        _ => println!("mask IoU: no reference masks (see --mask-ref)"),
+    }
 }
 
 /// Prints what the object field did and where its outputs are.
@@ -794,10 +1156,29 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         optimize_keyframes: args.optimize_keyframes,
         ..TrackerConfig::default()
     };
+    let (propagate, mask_ref) = mask_mode(&args);
+    if let Some(r) = &mask_ref
+        && !r.is_dir()
+    {
+        anyhow::bail!("--mask-ref {}: no such folder", r.display());
+    }
+    if propagate && !args.quiet {
+        eprintln!(
+            "first mask only: later masks are propagated into {}{}",
+            args.out.join("masks").display(),
+            mask_ref
+                .as_ref()
+                .map_or(String::new(), |r| format!(" (IoU against {})", r.display()))
+        );
+    }
+    let mopts = MaskOptions {
+        reference: mask_ref,
+        ..MaskOptions::default()
+    };
     let opts = RunOptions {
         indices,
         config,
-        first_mask_only: args.first_mask_only,
+        first_mask_only: propagate,
         progress: !args.quiet,
         field: args.field.options(),
         rerun: match (&args.rerun, &args.rerun_addr) {
@@ -811,7 +1192,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         Some(p) => Some(load_model_points(p)?),
         None => None,
     };
-    let mut out = track_sequence(seq, &opts, &args.out)?;
+    let mut out = track_sequence_with_masks(seq, &opts, &mopts, &args.out)?;
     let mut evaluation = None;
     let s = &mut out.summary;
     println!(
@@ -828,6 +1209,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         s.mean_wall_ms
     );
     print_field(s.field.as_ref(), &args.out);
+    print_masks(s.masks.as_ref());
     let model = match model {
         Some(m) => Some(m),
         None if !out.gt.is_empty() => match find_model(&args.seq, args.object.as_deref()) {
