@@ -2,15 +2,16 @@
 //! reports wall time and process CPU time per iteration (useful on a loaded machine, where
 //! criterion's wall-clock figures include time spent waiting for a core).
 //!
-//! `cargo run --release -p sixdope-splat --example raster_timing [iterations] [scene-filter]`
-//! (only scenes whose name contains `scene-filter` run, e.g. `20k`).
+//! `cargo run --release -p sixdope-splat --example raster_timing [iterations] [scene-filter]
+//! [precision-filter]` (only scenes whose name contains `scene-filter` run, e.g. `20k`, and only
+//! the kernels `f64` / `f32` that contain `precision-filter`). Both precisions run by default.
 
 #[path = "../benches/common/scenes.rs"]
 mod scenes;
 
 use std::time::Instant;
 
-use sixdope_splat::{Backend, CpuBackend};
+use sixdope_splat::{Backend, CpuBackendWith, Precision};
 
 fn cpu_seconds() -> f64 {
     // utime + stime of this process from /proc (Linux); 0 elsewhere.
@@ -32,11 +33,50 @@ fn main() {
         .and_then(|a| a.parse().ok())
         .unwrap_or(20);
     let filter = std::env::args().nth(2).unwrap_or_default();
-    for (name, model, cam, g) in [scenes::object_20k_160(), scenes::scene_100k_640()] {
+    let pfilter = std::env::args().nth(3).unwrap_or_default();
+    type Scene = fn() -> (
+        &'static str,
+        sixdope_splat::SplatModel,
+        sixdope_splat::RenderCamera,
+        sixdope_splat::OutputGrads,
+    );
+    let all: [(&str, Scene); 2] = [
+        ("object_20k_160", scenes::object_20k_160),
+        ("scene_100k_640", scenes::scene_100k_640),
+    ];
+    for (name, make) in all {
         if !name.contains(&filter) {
             continue;
         }
-        let r = CpuBackend.forward(&model, &cam).expect("renders");
+        let (name, model, cam, g) = make();
+        for (pname, precision) in [("f64", Precision::F64), ("f32", Precision::F32)] {
+            if !pname.contains(&pfilter) {
+                continue;
+            }
+            time_scene(
+                name,
+                pname,
+                CpuBackendWith { precision },
+                iters,
+                &model,
+                &cam,
+                &g,
+            );
+        }
+    }
+}
+
+fn time_scene(
+    name: &str,
+    pname: &str,
+    backend: CpuBackendWith,
+    iters: usize,
+    model: &sixdope_splat::SplatModel,
+    cam: &sixdope_splat::RenderCamera,
+    g: &sixdope_splat::OutputGrads,
+) {
+    {
+        let r = backend.forward(model, cam).expect("renders");
         let cover = r
             .output
             .alpha
@@ -46,7 +86,7 @@ fn main() {
             .count();
         let (w, h) = r.output.alpha.size();
         println!(
-            "{name}: {} of {} splats visible, {} tile entries, {cover} of {} px with alpha > 0.5",
+            "{name} ({pname}): {} of {} splats visible, {} tile entries, {cover} of {} px with alpha > 0.5",
             r.saved.visible(),
             model.len(),
             r.saved.intersections(),
@@ -57,9 +97,9 @@ fn main() {
             let mut best = f64::INFINITY;
             for _ in 0..iters {
                 let t1 = Instant::now();
-                let r = CpuBackend.forward(&model, &cam).expect("renders");
+                let r = backend.forward(model, cam).expect("renders");
                 if with_backward {
-                    std::hint::black_box(CpuBackend.backward(&model, &cam, &r, &g).expect("grads"));
+                    std::hint::black_box(backend.backward(model, cam, &r, g).expect("grads"));
                 }
                 std::hint::black_box(r);
                 best = best.min(t1.elapsed().as_secs_f64());

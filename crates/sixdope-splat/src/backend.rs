@@ -10,6 +10,7 @@ use crate::camera::RenderCamera;
 use crate::model::{SplatGrads, SplatModel};
 use crate::project::{self, ParamGrad, Projected};
 use crate::raster::{self, PixelGrad, PixelOut, Tiles};
+use crate::raster32;
 
 /// Per-pixel outputs of a render, each `width x height` of [`RenderCamera::view`].
 #[derive(Debug, Clone, PartialEq)]
@@ -142,9 +143,38 @@ pub trait Backend {
     ) -> Result<Gradients, SplatError>;
 }
 
-/// The CPU backend: 16x16 tiles, rayon over tiles, `f64` throughout, deterministic.
+/// The CPU backend: 16x16 tiles, rayon over tiles, `f64` throughout, deterministic. The
+/// reference implementation; [`CpuBackendF32`] is the same rasterizer with `f32` per-pixel
+/// kernels.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct CpuBackend;
+
+/// The CPU backend with `f32` per-pixel kernels ([`Precision::F32`]): same tiles, lists,
+/// cut-off rules, outputs and gradients as [`CpuBackend`] (projection, sorting and the chain
+/// rule to the parameters stay `f64`), eight pixels per AVX vector instead of four, so it is
+/// several times faster. Outputs agree with the `f64` reference to about `1e-6`; deterministic
+/// for a fixed thread count. A render must be differentiated by the backend that made it.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct CpuBackendF32;
+
+/// Arithmetic of the CPU backend's per-pixel kernels.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub enum Precision {
+    /// `f64` throughout, four pixels per vector ([`CpuBackend`], the reference).
+    #[default]
+    F64,
+    /// `f32` per-pixel math in tile-local coordinates, eight pixels per vector
+    /// ([`CpuBackendF32`]).
+    F32,
+}
+
+/// The CPU backend with its kernel precision chosen at run time (for callers that pick it from
+/// a setting); behaves exactly like [`CpuBackend`] or [`CpuBackendF32`].
+#[derive(Debug, Clone, Copy, Default)]
+pub struct CpuBackendWith {
+    /// Kernel precision of forward and backward.
+    pub precision: Precision,
+}
 
 /// Saved state of [`CpuBackend`]: projected splats, tile lists and per-pixel bookkeeping.
 #[derive(Debug, Clone)]
@@ -155,9 +185,15 @@ pub struct CpuSaved {
     count: Vec<u32>,
     median_idx: Vec<u32>,
     n_splats: usize,
+    precision: Precision,
 }
 
 impl CpuSaved {
+    /// Kernel precision this render was made with (its backward pass must use the same).
+    pub fn precision(&self) -> Precision {
+        self.precision
+    }
+
     /// Number of splats that survived culling.
     pub fn visible(&self) -> usize {
         self.proj.len()
@@ -184,66 +220,7 @@ impl Backend for CpuBackend {
         model: &SplatModel,
         camera: &RenderCamera,
     ) -> Result<Rendered<CpuSaved>, SplatError> {
-        model.validate()?;
-        let view = camera.view();
-        let (w, h) = (view.width, view.height);
-        let k = camera.render_matrix();
-        let pose = camera.t_cam_world();
-        let all = project::project_all(model, &k, &pose.rotation, &pose.translation, w, h);
-        // Depth order (ties by index: a total order, so the result is unique): sort small keys,
-        // then gather, rather than moving the large `Projected` records around.
-        let mut keys: Vec<(f64, u32, usize)> = all
-            .iter()
-            .enumerate()
-            .filter_map(|(pos, p)| p.as_ref().map(|p| (p.depth, p.idx, pos)))
-            .collect();
-        keys.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
-        let proj: Vec<Projected> = keys.iter().filter_map(|&(_, _, pos)| all[pos]).collect();
-        let tiles = Tiles::build(&proj, w, h);
-        let per_tile = raster::forward(&proj, &tiles);
-        let mut color = Image::filled(w, h, [0.0; 3]);
-        let mut alpha = Image::filled(w, h, 0.0);
-        let mut depth = Image::filled(w, h, 0.0);
-        let mut normal = Image::filled(w, h, [0.0; 3]);
-        let mut median_depth = Image::filled(w, h, 0.0);
-        let mut distortion = Image::filled(w, h, 0.0);
-        let mut count = vec![0u32; w * h];
-        let mut median_idx = vec![u32::MAX; w * h];
-        for (t, px) in per_tile.iter().enumerate() {
-            let (x0, y0) = (
-                (t % tiles.tiles_x) * crate::TILE,
-                (t / tiles.tiles_x) * crate::TILE,
-            );
-            let tw = (x0 + crate::TILE).min(w) - x0;
-            for (i, p) in px.iter().enumerate() {
-                let (x, y) = (x0 + i % tw, y0 + i / tw);
-                color[(x, y)] = p.color;
-                alpha[(x, y)] = p.alpha;
-                depth[(x, y)] = p.depth;
-                normal[(x, y)] = p.normal;
-                median_depth[(x, y)] = p.median;
-                distortion[(x, y)] = p.dist;
-                count[y * w + x] = p.count;
-                median_idx[y * w + x] = p.median_idx;
-            }
-        }
-        Ok(Rendered {
-            output: RenderOutput {
-                color,
-                alpha,
-                depth,
-                normal,
-                median_depth,
-                distortion,
-            },
-            saved: CpuSaved {
-                proj,
-                tiles,
-                count,
-                median_idx,
-                n_splats: model.len(),
-            },
-        })
+        cpu_forward(Precision::F64, model, camera)
     }
 
     fn backward(
@@ -253,88 +230,235 @@ impl Backend for CpuBackend {
         rendered: &Rendered<CpuSaved>,
         grads: &OutputGrads,
     ) -> Result<Gradients, SplatError> {
-        let s = &rendered.saved;
-        let out = &rendered.output;
-        let view = camera.view();
-        let (w, h) = (view.width, view.height);
-        if out.color.size() != (w, h) || s.count.len() != w * h {
-            return Err(SplatError::BadGradients(
-                "the render does not belong to this camera".into(),
-            ));
-        }
-        if s.n_splats != model.len() {
-            return Err(SplatError::BadModel(format!(
-                "the render was made from {} splats, the model has {}",
-                s.n_splats,
-                model.len()
-            )));
-        }
-        grads.check(w, h)?;
-        let tiles = &s.tiles;
-        let pix = |x: usize, y: usize| {
-            let i = y * w + x;
-            let po = PixelOut {
-                color: out.color[(x, y)],
-                alpha: out.alpha[(x, y)],
-                depth: out.depth[(x, y)],
-                normal: out.normal[(x, y)],
-                median: out.median_depth[(x, y)],
-                dist: out.distortion[(x, y)],
-                count: s.count[i],
-                median_idx: s.median_idx[i],
-            };
-            let pg = PixelGrad {
-                color: grads.color[(x, y)],
-                alpha: grads.alpha[(x, y)],
-                depth: grads.depth[(x, y)],
-                normal: grads.normal[(x, y)],
-                median: grads.median_depth[(x, y)],
-                dist: grads.distortion[(x, y)],
-            };
-            (po, pg)
-        };
-        let per_tile = raster::backward(&s.proj, tiles, pix);
-        let per_proj = raster::reduce(tiles, &per_tile, s.proj.len());
-        let k = camera.render_matrix();
-        let pose = camera.t_cam_world();
-        use rayon::prelude::*;
-        let results: Vec<(ParamGrad, [f64; 6])> = s
-            .proj
-            .par_iter()
-            .zip(per_proj.par_iter())
-            .map(|(p, g)| {
-                let mut pg = ParamGrad::default();
-                let cam = project::backward_one(
-                    model,
-                    p.idx as usize,
-                    g,
-                    &k,
-                    &pose.rotation,
-                    &pose.translation,
-                    &mut pg,
-                );
-                (pg, cam)
-            })
-            .collect();
-        let mut sg = SplatGrads::zeros(model.len());
-        let mut cam = Vec6::zeros();
-        for (p, (pg, c)) in s.proj.iter().zip(&results) {
-            let i = p.idx as usize;
-            sg.means[i] = pg.means;
-            sg.quats[i] = pg.quats;
-            sg.log_scales[i] = pg.log_scales;
-            sg.opacity_logits[i] = pg.opacity_logit;
-            sg.f_dc[i] = pg.f_dc;
-            sg.mean2d_norm[i] = pg.mean2d_norm;
-            for k in 0..6 {
-                cam[k] += c[k];
-            }
-        }
-        Ok(Gradients {
-            splats: sg,
-            camera: cam,
-        })
+        cpu_backward(Precision::F64, model, camera, rendered, grads)
     }
+}
+
+impl Backend for CpuBackendF32 {
+    type Saved = CpuSaved;
+
+    fn forward(
+        &self,
+        model: &SplatModel,
+        camera: &RenderCamera,
+    ) -> Result<Rendered<CpuSaved>, SplatError> {
+        cpu_forward(Precision::F32, model, camera)
+    }
+
+    fn backward(
+        &self,
+        model: &SplatModel,
+        camera: &RenderCamera,
+        rendered: &Rendered<CpuSaved>,
+        grads: &OutputGrads,
+    ) -> Result<Gradients, SplatError> {
+        cpu_backward(Precision::F32, model, camera, rendered, grads)
+    }
+}
+
+impl Backend for CpuBackendWith {
+    type Saved = CpuSaved;
+
+    fn forward(
+        &self,
+        model: &SplatModel,
+        camera: &RenderCamera,
+    ) -> Result<Rendered<CpuSaved>, SplatError> {
+        cpu_forward(self.precision, model, camera)
+    }
+
+    fn backward(
+        &self,
+        model: &SplatModel,
+        camera: &RenderCamera,
+        rendered: &Rendered<CpuSaved>,
+        grads: &OutputGrads,
+    ) -> Result<Gradients, SplatError> {
+        cpu_backward(self.precision, model, camera, rendered, grads)
+    }
+}
+
+fn cpu_forward(
+    precision: Precision,
+    model: &SplatModel,
+    camera: &RenderCamera,
+) -> Result<Rendered<CpuSaved>, SplatError> {
+    model.validate()?;
+    let view = camera.view();
+    let (w, h) = (view.width, view.height);
+    let k = camera.render_matrix();
+    let pose = camera.t_cam_world();
+    let all = project::project_all(model, &k, &pose.rotation, &pose.translation, w, h);
+    // Depth order (ties by index: a total order, so the result is unique): sort small keys,
+    // then gather, rather than moving the large `Projected` records around.
+    let mut keys: Vec<(f64, u32, usize)> = all
+        .iter()
+        .enumerate()
+        .filter_map(|(pos, p)| p.as_ref().map(|p| (p.depth, p.idx, pos)))
+        .collect();
+    keys.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+    let proj: Vec<Projected> = keys.iter().filter_map(|&(_, _, pos)| all[pos]).collect();
+    let tiles = Tiles::build(&proj, w, h);
+    let per_tile = match precision {
+        Precision::F64 => raster::forward(&proj, &tiles),
+        Precision::F32 => {
+            let longest = (0..tiles.n_tiles())
+                .map(|t| tiles.offsets[t + 1] - tiles.offsets[t])
+                .max()
+                .unwrap_or(0);
+            if longest >= raster32::MAX_LIST {
+                return Err(SplatError::BadModel(format!(
+                    "a tile holds {longest} splats, more than the f32 kernel indexes \
+                     exactly ({}); use the f64 backend",
+                    raster32::MAX_LIST
+                )));
+            }
+            raster32::forward(&proj, &tiles)
+        }
+    };
+    let mut color = Image::filled(w, h, [0.0; 3]);
+    let mut alpha = Image::filled(w, h, 0.0);
+    let mut depth = Image::filled(w, h, 0.0);
+    let mut normal = Image::filled(w, h, [0.0; 3]);
+    let mut median_depth = Image::filled(w, h, 0.0);
+    let mut distortion = Image::filled(w, h, 0.0);
+    let mut count = vec![0u32; w * h];
+    let mut median_idx = vec![u32::MAX; w * h];
+    for (t, px) in per_tile.iter().enumerate() {
+        let (x0, y0) = (
+            (t % tiles.tiles_x) * crate::TILE,
+            (t / tiles.tiles_x) * crate::TILE,
+        );
+        let tw = (x0 + crate::TILE).min(w) - x0;
+        for (i, p) in px.iter().enumerate() {
+            let (x, y) = (x0 + i % tw, y0 + i / tw);
+            color[(x, y)] = p.color;
+            alpha[(x, y)] = p.alpha;
+            depth[(x, y)] = p.depth;
+            normal[(x, y)] = p.normal;
+            median_depth[(x, y)] = p.median;
+            distortion[(x, y)] = p.dist;
+            count[y * w + x] = p.count;
+            median_idx[y * w + x] = p.median_idx;
+        }
+    }
+    Ok(Rendered {
+        output: RenderOutput {
+            color,
+            alpha,
+            depth,
+            normal,
+            median_depth,
+            distortion,
+        },
+        saved: CpuSaved {
+            proj,
+            tiles,
+            count,
+            median_idx,
+            n_splats: model.len(),
+            precision,
+        },
+    })
+}
+
+fn cpu_backward(
+    precision: Precision,
+    model: &SplatModel,
+    camera: &RenderCamera,
+    rendered: &Rendered<CpuSaved>,
+    grads: &OutputGrads,
+) -> Result<Gradients, SplatError> {
+    let s = &rendered.saved;
+    if s.precision != precision {
+        return Err(SplatError::BadGradients(format!(
+            "the render was made with the {:?} kernels, the backward pass uses {:?}",
+            s.precision, precision
+        )));
+    }
+    let out = &rendered.output;
+    let view = camera.view();
+    let (w, h) = (view.width, view.height);
+    if out.color.size() != (w, h) || s.count.len() != w * h {
+        return Err(SplatError::BadGradients(
+            "the render does not belong to this camera".into(),
+        ));
+    }
+    if s.n_splats != model.len() {
+        return Err(SplatError::BadModel(format!(
+            "the render was made from {} splats, the model has {}",
+            s.n_splats,
+            model.len()
+        )));
+    }
+    grads.check(w, h)?;
+    let tiles = &s.tiles;
+    let pix = |x: usize, y: usize| {
+        let i = y * w + x;
+        let po = PixelOut {
+            color: out.color[(x, y)],
+            alpha: out.alpha[(x, y)],
+            depth: out.depth[(x, y)],
+            normal: out.normal[(x, y)],
+            median: out.median_depth[(x, y)],
+            dist: out.distortion[(x, y)],
+            count: s.count[i],
+            median_idx: s.median_idx[i],
+        };
+        let pg = PixelGrad {
+            color: grads.color[(x, y)],
+            alpha: grads.alpha[(x, y)],
+            depth: grads.depth[(x, y)],
+            normal: grads.normal[(x, y)],
+            median: grads.median_depth[(x, y)],
+            dist: grads.distortion[(x, y)],
+        };
+        (po, pg)
+    };
+    let per_tile = match precision {
+        Precision::F64 => raster::backward(&s.proj, tiles, pix),
+        Precision::F32 => raster32::backward(&s.proj, tiles, pix),
+    };
+    let per_proj = raster::reduce(tiles, &per_tile, s.proj.len());
+    let k = camera.render_matrix();
+    let pose = camera.t_cam_world();
+    use rayon::prelude::*;
+    let results: Vec<(ParamGrad, [f64; 6])> = s
+        .proj
+        .par_iter()
+        .zip(per_proj.par_iter())
+        .map(|(p, g)| {
+            let mut pg = ParamGrad::default();
+            let cam = project::backward_one(
+                model,
+                p.idx as usize,
+                g,
+                &k,
+                &pose.rotation,
+                &pose.translation,
+                &mut pg,
+            );
+            (pg, cam)
+        })
+        .collect();
+    let mut sg = SplatGrads::zeros(model.len());
+    let mut cam = Vec6::zeros();
+    for (p, (pg, c)) in s.proj.iter().zip(&results) {
+        let i = p.idx as usize;
+        sg.means[i] = pg.means;
+        sg.quats[i] = pg.quats;
+        sg.log_scales[i] = pg.log_scales;
+        sg.opacity_logits[i] = pg.opacity_logit;
+        sg.f_dc[i] = pg.f_dc;
+        sg.mean2d_norm[i] = pg.mean2d_norm;
+        for k in 0..6 {
+            cam[k] += c[k];
+        }
+    }
+    Ok(Gradients {
+        splats: sg,
+        camera: cam,
+    })
 }
 
 #[cfg(test)]

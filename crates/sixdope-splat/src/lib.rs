@@ -25,7 +25,15 @@
 //! shift intrinsics themselves.
 //!
 //! # Precision
-//! Everything is `f64`. The camera gradient is a sum over every pixel-splat pair (millions of
+//! [`CpuBackend`] is `f64` throughout and is the reference. [`CpuBackendF32`] (or
+//! [`CpuBackendWith`] with [`Precision::F32`]) runs the same rasterizer with `f32` per-pixel
+//! kernels, eight pixels per AVX vector, in tile-local coordinates (see the `raster32` module);
+//! projection, binning, sorting and the chain rule to the parameters stay `f64`. Its outputs
+//! match the brute-force `f64` renderer within 1e-5 (colour, alpha, normal) and 5e-5 relative
+//! (depths, which near grazing incidence carry `f32` rounding amplified by the angle), and its
+//! gradients match the `f64` ones to better than 1e-2 relative (typically 1e-4).
+//!
+//! In the `f64` kernels, the camera gradient is a sum over every pixel-splat pair (millions of
 //! terms) and the tests compare it with central finite differences; `f32` accumulation made those
 //! checks noisy, and the per-pair math (`(h_u x h_v).xy / (h_u x h_v).z` at `p_x` of a few
 //! hundred pixels) cancels badly in `f32`.
@@ -56,9 +64,13 @@ pub mod density;
 pub mod model;
 mod project;
 mod raster;
+mod raster32;
 
 pub use adam::{Adam, AdamConfig, LearningRates, SplatAdam};
-pub use backend::{Backend, CpuBackend, CpuSaved, Gradients, OutputGrads, RenderOutput, Rendered};
+pub use backend::{
+    Backend, CpuBackend, CpuBackendF32, CpuBackendWith, CpuSaved, Gradients, OutputGrads,
+    Precision, RenderOutput, Rendered,
+};
 pub use camera::{RenderCamera, Roi};
 pub use model::{SplatGrads, SplatModel};
 

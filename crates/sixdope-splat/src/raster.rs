@@ -68,12 +68,12 @@ impl Tiles {
         }
     }
 
-    fn n_tiles(&self) -> usize {
+    pub(crate) fn n_tiles(&self) -> usize {
         self.tiles_x * self.tiles_y
     }
 
     /// Pixel rectangle `[x0, x1) x [y0, y1)` of tile `t`.
-    fn rect(&self, t: usize) -> (usize, usize, usize, usize) {
+    pub(crate) fn rect(&self, t: usize) -> (usize, usize, usize, usize) {
         let tx = t % self.tiles_x;
         let ty = t / self.tiles_x;
         let x0 = tx * TILE;
@@ -138,7 +138,7 @@ struct Row {
 /// Columns `[lo, hi]` of row `y` (clipped to `[xa, xb]`) where splat `s` can reach alpha 1/255:
 /// the hull of the cut-off conic's chord and the 2D filter circle's chord.
 #[inline(always)]
-fn row_span(s: &Projected, y: usize, xa: usize, xb: usize) -> Option<(usize, usize)> {
+pub(crate) fn row_span(s: &Projected, y: usize, xa: usize, xb: usize) -> Option<(usize, usize)> {
     let Some(q) = s.conic else {
         return Some((xa, xb));
     };
@@ -308,7 +308,7 @@ pub(crate) struct PixelOut {
 
 /// Intersection of a splat's box with a tile rectangle, inclusive; `None` if empty.
 #[inline(always)]
-fn clip(
+pub(crate) fn clip(
     s: &Projected,
     x0: usize,
     y0: usize,

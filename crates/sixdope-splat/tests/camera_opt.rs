@@ -10,7 +10,8 @@ use rand::Rng;
 use sixdope_geom::{PinholeCamera, Se3, Vec6, so3};
 use sixdope_splat::model::{Splat, matrix_to_quat};
 use sixdope_splat::{
-    Adam, AdamConfig, Backend, CpuBackend, OutputGrads, RenderCamera, RenderOutput, SplatModel,
+    Adam, AdamConfig, Backend, CpuBackend, CpuBackendF32, OutputGrads, RenderCamera, RenderOutput,
+    SplatModel,
 };
 
 /// Surfels tangent to a 10 cm sphere and a 12 cm box around the origin, with a smooth random
@@ -114,6 +115,16 @@ fn pose_error(a: &Se3, b: &Se3) -> (f64, f64) {
 
 #[test]
 fn camera_only_optimization_recovers_the_pose() {
+    recover_pose(&CpuBackend);
+}
+
+/// The same with the `f32` kernels (the target is still the `f64` render).
+#[test]
+fn camera_only_optimization_recovers_the_pose_with_f32_kernels() {
+    recover_pose(&CpuBackendF32);
+}
+
+fn recover_pose<B: Backend>(backend: &B) {
     let model = textured_object(4);
     let k = PinholeCamera::new(170.0, 170.0, 47.5, 47.5, 96, 96).unwrap();
     // Camera 0.5 m in front of the object, slightly off-axis.
@@ -162,10 +173,10 @@ fn camera_only_optimization_recovers_the_pose() {
         let iters = 240;
         let mut last = f64::INFINITY;
         for it in 0..iters {
-            let rendered = CpuBackend.forward(&model, &cam).unwrap();
+            let rendered = backend.forward(&model, &cam).unwrap();
             let (loss, g) = l2(&rendered.output, &target);
             last = loss;
-            let grads = CpuBackend.backward(&model, &cam, &rendered, &g).unwrap();
+            let grads = backend.backward(&model, &cam, &rendered, &g).unwrap();
             let c = cam.t_cam_world().transform_point(&centroid);
             let s = Se3::from_translation(c);
             let g_eta = s.adjoint().transpose() * grads.camera;

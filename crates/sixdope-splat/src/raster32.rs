@@ -1,0 +1,816 @@
+//! The `f32` per-pixel kernels of the CPU backend ([`Precision::F32`](crate::Precision)): the
+//! same tiles, lists, row spans and cut-off rules as the `f64` kernels of `raster.rs`, evaluated
+//! eight pixels of a tile row at a time in `f32x8` lanes.
+//!
+//! # Tile-local coordinates
+//! `f32` cannot evaluate `h_u x h_v` at pixel coordinates of several hundred without
+//! cancelling, so each splat's constants are moved into the tile's frame in `f64` first: with
+//! the rows `M_0, M_1, M_2` of `M`, `h_u x h_v = p_x A + p_y B + C` where `A = M_1 x M_2`,
+//! `B = M_2 x M_0`, `C = M_0 x M_1`. With the tile centre `(X0, Y0)` as origin and local
+//! sample coordinates `l = p - (X0, Y0)` (in `[-7.5, 7.5]`), `h_u x h_v = l_x A + l_y B + C'`
+//! with `C' = C + X0 A + Y0 B`, and the projected centre is shifted the same way. These local
+//! constants, and each row's `l_y B + C'`, are computed in `f64` and rounded to `f32` once.
+//!
+//! # Lanes
+//! Each row of a splat's footprint in a tile is covered by chunks of eight pixels that start at
+//! the row span's first column (not at fixed columns), so the small splats of an object model
+//! (spans of 5-12 pixels) waste few lanes; the per-tile buffers have a row stride of 24 so a
+//! chunk may run past the tile's edge, where its lanes are masked. The row spans are those of
+//! the `f64` kernels, computed four rows at a time.
+//!
+//! # Backward
+//! Splat-major and back to front over each tile's list, as gsplat does: every pixel starts from
+//! its final transmittance and recovers the one in front of each splat by dividing by
+//! `1 - alpha`, and the suffix sums a compositing weight's gradient needs are accumulated
+//! directly (no difference of two running sums, which would cancel in `f32`). The gradient with
+//! respect to `M` is accumulated as gradients of `A`, `B` and `C'` (nine sums; the `B` terms per
+//! row) and taken through the cross products once per tile entry, in `f64`.
+//!
+//! The forward and backward passes evaluate a splat at a pixel with the same function, so they
+//! agree bit for bit on every cut-off decision.
+
+use rayon::prelude::*;
+use wide::{bytemuck, f32x8, f64x4, i32x8};
+
+use crate::project::{ProjGrad, Projected};
+use crate::raster::{PixelGrad, PixelOut, Tiles, clip};
+use crate::{MAX_ALPHA, MIN_ALPHA, MIN_TRANSMITTANCE, TILE};
+
+/// Pixels per vector.
+const LANES: usize = 8;
+
+/// Tile lists longer than this cannot be indexed exactly by the `f32` lanes.
+pub(crate) const MAX_LIST: usize = 1 << 24;
+
+#[inline(always)]
+fn v(x: f32) -> f32x8 {
+    f32x8::splat(x)
+}
+
+#[inline(always)]
+fn cross(a: &[f64; 3], b: &[f64; 3]) -> [f64; 3] {
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
+}
+
+/// A splat's constants in the frame of one tile, as vectors.
+struct Local {
+    /// `h_u x h_v = l_x a + l_y b + c` (`b`, `c` in `f64`: the row constants are rounded once).
+    a: [f32x8; 3],
+    b: [f64; 3],
+    c: [f64; 3],
+    /// Projected centre in local sample coordinates.
+    mx: f32x8,
+    my: f64,
+    m_cut: f32x8,
+    opacity: f32x8,
+    /// Row 2 of `M`: the intersection depth is `z = M20 u + M21 v + M22`.
+    mz: [f32x8; 3],
+    color: [f32x8; 3],
+    normal: [f32x8; 3],
+}
+
+fn local(s: &Projected, x0: usize, y0: usize) -> Local {
+    let m = &s.m;
+    let r0 = [m[0], m[1], m[2]];
+    let r1 = [m[3], m[4], m[5]];
+    let r2 = [m[6], m[7], m[8]];
+    let a = cross(&r1, &r2);
+    let b = cross(&r2, &r0);
+    let c = cross(&r0, &r1);
+    let (ox, oy) = origin(x0, y0);
+    Local {
+        a: a.map(|x| v(x as f32)),
+        b,
+        c: [0, 1, 2].map(|k| c[k] + ox * a[k] + oy * b[k]),
+        mx: v((s.mean2d[0] - ox) as f32),
+        my: s.mean2d[1] - oy,
+        m_cut: v(s.m_cut as f32),
+        opacity: v(s.opacity as f32),
+        mz: [v(m[6] as f32), v(m[7] as f32), v(m[8] as f32)],
+        color: s.color.map(|x| v(x as f32)),
+        normal: s.normal.map(|x| v(x as f32)),
+    }
+}
+
+/// Row constants of a splat at local row coordinate `ly`: `l_y b + c` and `(m_y - l_y)^2`
+/// (computed in `f64`, rounded once), and `m_y - l_y`.
+#[inline(always)]
+fn row_consts(l: &Local, ly: f32) -> ([f32x8; 3], f32x8, f32x8) {
+    let ly = ly as f64;
+    let rc = [0, 1, 2].map(|k| v((l.b[k] * ly + l.c[k]) as f32));
+    let dy = l.my - ly;
+    (rc, v((dy * dy) as f32), v(dy as f32))
+}
+
+/// Origin of the local sample coordinates of the tile at pixel `(x0, y0)`: its centre, so that
+/// local coordinates lie in `[-7.5, 7.5]`.
+#[inline(always)]
+fn origin(x0: usize, y0: usize) -> (f64, f64) {
+    ((x0 + TILE / 2) as f64, (y0 + TILE / 2) as f64)
+}
+
+/// Local sample y of tile row `ry`.
+#[inline(always)]
+fn local_y(ry: usize) -> f32 {
+    ry as f32 + 0.5 - (TILE / 2) as f32
+}
+
+/// `exp(x)` for `x` in `[-6, 0]`: `2^k exp(r)`, `k = round(x / ln 2)`, `|r| <= ln 2 / 2`, by a
+/// degree-7 Taylor polynomial (relative error a few `f32` ulps). Multiplications, additions and
+/// bit operations only, so every call with the same input gives the same bits.
+#[inline(always)]
+fn exp8(x: f32x8) -> f32x8 {
+    // Round to nearest by the 1.5 * 2^23 trick (no `roundps` needed).
+    let magic = v(12_582_912.0);
+    let k = x.mul_add(v(std::f32::consts::LOG2_E), magic) - magic;
+    let r = k.mul_neg_add(v(0.693_359_4), x);
+    let r = k.mul_neg_add(v(-2.121_944_4e-4), r);
+    let p = v(1.0 / 5040.0);
+    let p = p.mul_add(r, v(1.0 / 720.0));
+    let p = p.mul_add(r, v(1.0 / 120.0));
+    let p = p.mul_add(r, v(1.0 / 24.0));
+    let p = p.mul_add(r, v(1.0 / 6.0));
+    let p = p.mul_add(r, v(0.5));
+    let p = p.mul_add(r, v(1.0));
+    let p = p.mul_add(r, v(1.0));
+    // 2^k: k + 2^23 + 127 holds 127 + k in its low mantissa bits; shift them into the exponent.
+    let bits: i32x8 = bytemuck::cast::<f32x8, i32x8>(k + v(8_388_735.0)) << 23;
+    p * bytemuck::cast::<i32x8, f32x8>(bits)
+}
+
+/// One splat at eight pixels of a row.
+struct Eval {
+    inv: f32x8,
+    u: f32x8,
+    v: f32x8,
+    /// Lanes where the ray-splat term `u^2 + v^2` is the minimum (else the 2D filter).
+    use_3d: f32x8,
+    gauss: f32x8,
+    /// `o G` before the 0.99 cap.
+    raw: f32x8,
+    alpha: f32x8,
+    /// Lanes where the pair can composite (alpha at least 1/255, ray not parallel).
+    ok: f32x8,
+}
+
+#[inline(always)]
+fn eval(l: &Local, lx: f32x8, rc: &[f32x8; 3], dy2: f32x8) -> Eval {
+    let cx = l.a[0].mul_add(lx, rc[0]);
+    let cy = l.a[1].mul_add(lx, rc[1]);
+    let cz = l.a[2].mul_add(lx, rc[2]);
+    let inv = v(1.0) / cz;
+    let u = cx * inv;
+    let vv = cy * inv;
+    let g3 = u.mul_add(u, vv * vv);
+    let dx = l.mx - lx;
+    let d2 = v(2.0) * dx.mul_add(dx, dy2);
+    let use_3d = g3.simd_le(d2);
+    let mm = use_3d.bitselect(g3, d2);
+    let ok = mm.simd_le(l.m_cut) & cz.simd_ne(v(0.0));
+    let gauss = exp8(v(-0.5) * mm.fast_min(l.m_cut));
+    let raw = l.opacity * gauss;
+    let alpha = raw.fast_min(v(MAX_ALPHA as f32));
+    let ok = ok & alpha.simd_ge(v(MIN_ALPHA as f32));
+    Eval {
+        inv,
+        u,
+        v: vv,
+        use_3d,
+        gauss,
+        raw,
+        alpha,
+        ok,
+    }
+}
+
+/// Row stride of the per-tile buffers: a tile row plus room for an 8-lane chunk that starts at
+/// its last pixel (chunks start where a splat's row span starts, not at fixed columns, so
+/// small splats waste few lanes).
+const STRIDE: usize = TILE + LANES;
+/// Length of a per-tile buffer.
+const LEN: usize = TILE * STRIDE;
+
+type Buf = [f32; LEN];
+
+#[inline(always)]
+fn ld(a: &Buf, i: usize) -> f32x8 {
+    let c: [f32; LANES] = a[i..i + LANES]
+        .try_into()
+        .expect("a slice of LANES floats converts to an array");
+    f32x8::new(c)
+}
+
+#[inline(always)]
+fn st(a: &mut Buf, i: usize, x: f32x8) {
+    a[i..i + LANES].copy_from_slice(&x.to_array());
+}
+
+/// `a[i..i + 8] = f(a[i..i + 8])`.
+#[inline(always)]
+fn upd(a: &mut Buf, i: usize, f: impl FnOnce(f32x8) -> f32x8) {
+    let x = ld(a, i);
+    st(a, i, f(x));
+}
+
+/// Local sample x of the lanes of a chunk that starts at tile column `cx`.
+#[inline(always)]
+fn lane_x(cx: usize) -> f32x8 {
+    f32x8::new([0.5, 1.5, 2.5, 3.5, 4.5, 5.5, 6.5, 7.5]) + v(cx as f32 - (TILE / 2) as f32)
+}
+
+/// Local sample x of tile column `cx`.
+#[inline(always)]
+fn local_x(cx: usize) -> f32 {
+    cx as f32 + 0.5 - (TILE / 2) as f32
+}
+
+/// Row spans of splat `s` over the rows `ya..=yb` of the tile at `(x0, y0)`, clipped to the
+/// columns `[xa, xb]`: for row `y`, entry `y - y0` holds the tile columns `(lo, hi)` (inclusive;
+/// `lo > hi` when empty) where the splat can reach alpha 1/255, the hull of the chords of the
+/// cut-off conic and of the 2D filter circle. The same math as `raster::row_span`, four rows per
+/// `f64x4`, with the same conservative margin of 1e-3 pixel.
+#[inline(always)]
+fn spans(
+    s: &Projected,
+    x0: usize,
+    y0: usize,
+    (xa, xb, ya, yb): (usize, usize, usize, usize),
+) -> [(u8, u8); TILE] {
+    let (la, lb) = ((xa - x0) as u8, (xb - x0) as u8);
+    let mut out = [(1u8, 0u8); TILE];
+    let Some(q) = s.conic else {
+        for y in ya..=yb {
+            out[y - y0] = (la, lb);
+        }
+        return out;
+    };
+    let c = f64x4::splat;
+    let (my, mx) = (c(s.mean2d[1]), c(s.mean2d[0]));
+    let half_cut = c(0.5 * s.m_cut);
+    let inv_2a = c(s.inv_2q00);
+    let (xaf, xbf) = (c(xa as f64), c(xb as f64));
+    let mut y = ya;
+    while y <= yb {
+        let py = f64x4::new([0.5, 1.5, 2.5, 3.5]) + c(y as f64);
+        // Filter circle: 2 |p - pi|^2 <= m_cut.
+        let dy = my - py;
+        let r2 = half_cut - dy * dy;
+        let circle = r2.simd_ge(c(0.0));
+        let r = r2.fast_max(c(0.0)).sqrt();
+        let mut lo = circle.bitselect(mx - r, c(f64::INFINITY));
+        let mut hi = circle.bitselect(mx + r, c(f64::NEG_INFINITY));
+        // Conic: a px^2 + b px + c <= 0.
+        let b = c(2.0) * (c(q[1]) * py + c(q[2]));
+        let cc = c(q[3]) * py * py + c(2.0 * q[4]) * py + c(q[5]);
+        let disc = b * b - c(4.0 * q[0]) * cc;
+        let chord = disc.simd_ge(c(0.0));
+        let sq = disc.fast_max(c(0.0)).sqrt();
+        lo = chord.bitselect(lo.fast_min((-b - sq) * inv_2a), lo);
+        hi = chord.bitselect(hi.fast_max((-b + sq) * inv_2a), hi);
+        // Column x is sampled at x + 0.5.
+        let lf = (lo - c(0.5 + 1e-3)).fast_max(xaf).ceil().to_array();
+        let hf = (hi - c(0.5 - 1e-3)).fast_min(xbf).floor().to_array();
+        for k in 0..4 {
+            let yy = y + k;
+            if yy > yb {
+                break;
+            }
+            let nonempty = lf[k] <= hf[k];
+            if nonempty {
+                out[yy - y0] = ((lf[k] as usize - x0) as u8, (hf[k] as usize - x0) as u8);
+            }
+        }
+        y += 4;
+    }
+    out
+}
+
+/// Forward pass of all tiles; returns per-tile pixel results (row-major within the tile).
+pub(crate) fn forward(proj: &[Projected], tiles: &Tiles) -> Vec<Vec<PixelOut>> {
+    (0..tiles.n_tiles())
+        .into_par_iter()
+        .map(|t| {
+            let (x0, y0, x1, y1) = tiles.rect(t);
+            let list = &tiles.entries[tiles.offsets[t]..tiles.offsets[t + 1]];
+            forward_tile(proj, list, x0, y0, x1, y1)
+        })
+        .collect()
+}
+
+/// Splat-major loop over one tile, splats in depth order, each over its row spans in chunks of
+/// eight pixels; lanes past the span's end are masked.
+#[inline(never)]
+fn forward_tile(
+    proj: &[Projected],
+    list: &[u32],
+    x0: usize,
+    y0: usize,
+    x1: usize,
+    y1: usize,
+) -> Vec<PixelOut> {
+    let tw = x1 - x0;
+    let th = y1 - y0;
+    let zero = v(0.0);
+    let mut t = [1.0f32; LEN];
+    let mut acc_w = [0.0f32; LEN];
+    let mut acc_wz = [0.0f32; LEN];
+    let mut color = [[0.0f32; LEN]; 3];
+    let mut normal = [[0.0f32; LEN]; 3];
+    let mut depth = [0.0f32; LEN];
+    let mut dist = [0.0f32; LEN];
+    let mut median = [0.0f32; LEN];
+    let mut median_j = [-1.0f32; LEN];
+    // 1 once the pixel has stopped compositing.
+    let mut done = [0.0f32; LEN];
+    let mut count = [list.len() as u32; LEN];
+    let mut remaining = tw * th;
+    for (j, &e) in list.iter().enumerate() {
+        if remaining == 0 {
+            break;
+        }
+        let s = &proj[e as usize];
+        let Some((xa, xb, ya, yb)) = clip(s, x0, y0, x1, y1) else {
+            continue;
+        };
+        let l = local(s, x0, y0);
+        let jf = v(j as f32);
+        let sp = spans(s, x0, y0, (xa, xb, ya, yb));
+        for (ry, &(xl, xh)) in sp.iter().enumerate().take(yb - y0 + 1).skip(ya - y0) {
+            let (xl, xh) = (xl as usize, xh as usize);
+            if xl > xh {
+                continue;
+            }
+            let (rc, dy2, _) = row_consts(&l, local_y(ry));
+            let hi = v(local_x(xh));
+            let mut cx = xl;
+            while cx <= xh {
+                let i = ry * STRIDE + cx;
+                let lx = lane_x(cx);
+                cx += LANES;
+                let live = lx.simd_le(hi) & ld(&done, i).simd_eq(zero);
+                if !live.any() {
+                    continue;
+                }
+                let ev = eval(&l, lx, &rc, dy2);
+                let ok = ev.ok & live;
+                if !ok.any() {
+                    continue;
+                }
+                let tt = ld(&t, i);
+                let next_t = tt * (v(1.0) - ev.alpha);
+                let comp = ok & next_t.simd_ge(v(MIN_TRANSMITTANCE as f32));
+                let sat = ok & next_t.simd_lt(v(MIN_TRANSMITTANCE as f32));
+                let sat_bits = sat.to_bitmask();
+                if sat_bits != 0 {
+                    for k in 0..LANES {
+                        if sat_bits & (1 << k) != 0 {
+                            done[i + k] = 1.0;
+                            count[i + k] = j as u32;
+                            remaining -= 1;
+                        }
+                    }
+                }
+                if !comp.any() {
+                    continue;
+                }
+                let w = comp.bitselect(ev.alpha * tt, zero);
+                let hz =
+                    comp.bitselect(l.mz[0].mul_add(ev.u, l.mz[1].mul_add(ev.v, l.mz[2])), zero);
+                for k in 0..3 {
+                    upd(&mut color[k], i, |x| w.mul_add(l.color[k], x));
+                    upd(&mut normal[k], i, |x| w.mul_add(l.normal[k], x));
+                }
+                let wz = w * hz;
+                upd(&mut depth, i, |x| x + wz);
+                let aw = ld(&acc_w, i);
+                let awz = ld(&acc_wz, i);
+                upd(&mut dist, i, |x| x + v(2.0) * w * hz.mul_sub(aw, awz));
+                st(&mut acc_w, i, aw + w);
+                st(&mut acc_wz, i, awz + wz);
+                let med = comp & tt.simd_gt(v(0.5));
+                upd(&mut median, i, |x| med.bitselect(hz, x));
+                upd(&mut median_j, i, |x| med.bitselect(jf, x));
+                st(&mut t, i, comp.bitselect(next_t, tt));
+            }
+        }
+    }
+    let mut out = Vec::with_capacity(tw * th);
+    for ry in 0..th {
+        for xx in 0..tw {
+            let i = ry * STRIDE + xx;
+            let f = |b: &Buf| b[i] as f64;
+            let mj = median_j[i];
+            out.push(PixelOut {
+                color: [0, 1, 2].map(|k| f(&color[k])),
+                alpha: 1.0 - f(&t),
+                depth: f(&depth),
+                normal: [0, 1, 2].map(|k| f(&normal[k])),
+                median: f(&median),
+                dist: f(&dist),
+                count: count[i],
+                median_idx: if mj < 0.0 { u32::MAX } else { mj as u32 },
+            });
+        }
+    }
+    out
+}
+
+/// Backward pass of all tiles: for each tile, the gradient of each of its list entries.
+/// `pix(x, y)` gives the forward result and the upstream gradient of a pixel.
+pub(crate) fn backward<F>(proj: &[Projected], tiles: &Tiles, pix: F) -> Vec<Vec<ProjGrad>>
+where
+    F: Fn(usize, usize) -> (PixelOut, PixelGrad) + Sync,
+{
+    (0..tiles.n_tiles())
+        .into_par_iter()
+        .map(|t| {
+            let (x0, y0, x1, y1) = tiles.rect(t);
+            let list = &tiles.entries[tiles.offsets[t]..tiles.offsets[t + 1]];
+            backward_tile(proj, list, x0, y0, x1, y1, &pix)
+        })
+        .collect()
+}
+
+/// Per-pixel constants of the backward pass over one tile (forward outputs and upstream
+/// gradients), rows `STRIDE` apart.
+struct BwdConst {
+    g_color: [Buf; 3],
+    g_normal: [Buf; 3],
+    g_alpha: Buf,
+    g_depth: Buf,
+    g_median: Buf,
+    g_dist: Buf,
+    alpha: Buf,
+    depth: Buf,
+    /// Number of list entries the pixel visited (0 outside the view).
+    count: Buf,
+    /// List position of the median splat, -1 if none.
+    median_j: Buf,
+}
+
+/// Loads one tile's pixels; returns the constants, the final transmittances and the largest
+/// count.
+fn load_tile<F>(x0: usize, y0: usize, x1: usize, y1: usize, pix: &F) -> (Box<BwdConst>, Buf, usize)
+where
+    F: Fn(usize, usize) -> (PixelOut, PixelGrad),
+{
+    let z = [0.0f32; LEN];
+    let mut b = Box::new(BwdConst {
+        g_color: [z; 3],
+        g_normal: [z; 3],
+        g_alpha: z,
+        g_depth: z,
+        g_median: z,
+        g_dist: z,
+        alpha: z,
+        depth: z,
+        count: z,
+        median_j: [-1.0; LEN],
+    });
+    let mut t = [1.0f32; LEN];
+    let mut max_count = 0usize;
+    for y in y0..y1 {
+        for x in x0..x1 {
+            let i = (y - y0) * STRIDE + x - x0;
+            let (o, g) = pix(x, y);
+            for k in 0..3 {
+                b.g_color[k][i] = g.color[k] as f32;
+                b.g_normal[k][i] = g.normal[k] as f32;
+            }
+            b.g_alpha[i] = g.alpha as f32;
+            b.g_depth[i] = g.depth as f32;
+            b.g_median[i] = g.median as f32;
+            b.g_dist[i] = g.dist as f32;
+            b.alpha[i] = o.alpha as f32;
+            // The forward pass stored 1 - T in f64 from an f32 T: this recovers T exactly.
+            t[i] = (1.0 - o.alpha) as f32;
+            b.depth[i] = o.depth as f32;
+            b.count[i] = o.count as f32;
+            max_count = max_count.max(o.count as usize);
+            if o.median_idx != u32::MAX {
+                b.median_j[i] = o.median_idx as f32;
+            }
+        }
+    }
+    (b, t, max_count)
+}
+
+/// Splat-major backward over one tile, back to front (see the module docs). Lanes that do not
+/// composite the splat are neutralised (zero alpha, weight and gradient), so the running state
+/// only changes where the forward pass composited.
+#[inline(never)]
+fn backward_tile<F>(
+    proj: &[Projected],
+    list: &[u32],
+    x0: usize,
+    y0: usize,
+    x1: usize,
+    y1: usize,
+    pix: &F,
+) -> Vec<ProjGrad>
+where
+    F: Fn(usize, usize) -> (PixelOut, PixelGrad),
+{
+    let (b, mut t, max_count) = load_tile(x0, y0, x1, y1, pix);
+    let zero = v(0.0);
+    // Suffix sums over the splats behind the current one: sum w phi, sum w, sum w z, sum w e.
+    let mut s_phi = [0.0f32; LEN];
+    let mut a_aft = [0.0f32; LEN];
+    let mut d_aft = [0.0f32; LEN];
+    let mut e_aft = [0.0f32; LEN];
+    let mut grads = vec![ProjGrad::default(); list.len()];
+    let n = max_count.min(list.len());
+    for j in (0..n).rev() {
+        let s = &proj[list[j] as usize];
+        let Some((xa, xb, ya, yb)) = clip(s, x0, y0, x1, y1) else {
+            continue;
+        };
+        let l = local(s, x0, y0);
+        let jf = v(j as f32);
+        let mut a_color = [zero; 3];
+        let mut a_normal = [zero; 3];
+        let mut a_opacity = zero;
+        let mut a_mz = [zero; 3];
+        let mut a_mean = [zero; 2];
+        let mut a_a = [zero; 3];
+        let mut a_b = [zero; 3];
+        let mut a_c = [zero; 3];
+        let sp = spans(s, x0, y0, (xa, xb, ya, yb));
+        for (ry, &(xl, xh)) in sp.iter().enumerate().take(yb - y0 + 1).skip(ya - y0) {
+            let (xl, xh) = (xl as usize, xh as usize);
+            if xl > xh {
+                continue;
+            }
+            let ly = local_y(ry);
+            let (rc, dy2, dy) = row_consts(&l, ly);
+            let hi = v(local_x(xh));
+            let mut row_gc = [zero; 3];
+            let mut cx = xl;
+            while cx <= xh {
+                let i = ry * STRIDE + cx;
+                let lx = lane_x(cx);
+                cx += LANES;
+                let live = lx.simd_le(hi) & jf.simd_lt(ld(&b.count, i));
+                if !live.any() {
+                    continue;
+                }
+                let ev = eval(&l, lx, &rc, dy2);
+                let ok = ev.ok & live;
+                if !ok.any() {
+                    continue;
+                }
+                let alpha = ok.bitselect(ev.alpha, zero);
+                let u = ok.bitselect(ev.u, zero);
+                let vv = ok.bitselect(ev.v, zero);
+                let inv = ok.bitselect(ev.inv, zero);
+                let gauss = ok.bitselect(ev.gauss, zero);
+                let raw = ok.bitselect(ev.raw, zero);
+                let hz = ok.bitselect(l.mz[0].mul_add(ev.u, l.mz[1].mul_add(ev.v, l.mz[2])), zero);
+
+                let gcol = [0, 1, 2].map(|k| ld(&b.g_color[k], i));
+                let gnrm = [0, 1, 2].map(|k| ld(&b.g_normal[k], i));
+                let g_depth = ld(&b.g_depth, i);
+                let g_dist = ld(&b.g_dist, i);
+                let inv_one_m = v(1.0) / (v(1.0) - alpha);
+                let ti = ld(&t, i) * inv_one_m;
+                let w = alpha * ti;
+                let phi_c = gcol[0].mul_add(
+                    l.color[0],
+                    gcol[1].mul_add(l.color[1], gcol[2] * l.color[2]),
+                );
+                let phi_n = gnrm[0].mul_add(
+                    l.normal[0],
+                    gnrm[1].mul_add(l.normal[1], gnrm[2] * l.normal[2]),
+                );
+                let phi = phi_c + g_depth.mul_add(hz, phi_n + ld(&b.g_alpha, i));
+                let sp = ld(&s_phi, i);
+                let mut g_alpha = ti.mul_sub(phi, sp * inv_one_m);
+                let a_after = ld(&a_aft, i);
+                let d_after = ld(&d_aft, i);
+                let acc_w = ld(&b.alpha, i) - a_after - w;
+                let acc_wz = ld(&b.depth, i) - d_after - w * hz;
+                let e_m = v(2.0) * (hz.mul_sub(acc_w, acc_wz) + hz.mul_neg_add(a_after, d_after));
+                let ea = ld(&e_aft, i);
+                g_alpha = g_dist.mul_add(e_m.mul_sub(ti, ea * inv_one_m), g_alpha);
+                let mut g_z = w * g_depth;
+                g_z = (g_dist * v(2.0) * w).mul_add(acc_w - a_after, g_z);
+                g_z += ld(&b.median_j, i)
+                    .simd_eq(jf)
+                    .bitselect(ld(&b.g_median, i), zero);
+                let g_alpha = ok.bitselect(g_alpha, zero);
+                let g_z = ok.bitselect(g_z, zero);
+                st(&mut s_phi, i, w.mul_add(phi, sp));
+                st(&mut a_aft, i, a_after + w);
+                st(&mut d_aft, i, w.mul_add(hz, d_after));
+                st(&mut e_aft, i, e_m.mul_add(w, ea));
+                st(&mut t, i, ti);
+
+                for k in 0..3 {
+                    a_color[k] = w.mul_add(gcol[k], a_color[k]);
+                    a_normal[k] = w.mul_add(gnrm[k], a_normal[k]);
+                }
+                // alpha = min(0.99, o G): no gradient through the cap.
+                let cap = raw.simd_le(v(MAX_ALPHA as f32));
+                a_opacity += cap.bitselect(g_alpha * gauss, zero);
+                let g_m = cap.bitselect(v(-0.5) * g_alpha * raw, zero);
+                // z = M20 u + M21 v + M22.
+                a_mz[0] = g_z.mul_add(u, a_mz[0]);
+                a_mz[1] = g_z.mul_add(vv, a_mz[1]);
+                a_mz[2] += g_z;
+                let g_m3 = ev.use_3d.bitselect(g_m, zero);
+                let g_m2 = g_m - g_m3;
+                let two_g3 = v(2.0) * g_m3;
+                let g_u = g_z.mul_add(l.mz[0], two_g3 * u);
+                let g_v = g_z.mul_add(l.mz[1], two_g3 * vv);
+                // m = 2 |pi - l|^2.
+                let f4 = v(4.0) * g_m2;
+                a_mean[0] = f4.mul_add(l.mx - lx, a_mean[0]);
+                a_mean[1] = f4.mul_add(dy, a_mean[1]);
+                // (u, v) = c.xy / c.z, c = l_x A + l_y B + C'.
+                let gc = [g_u * inv, g_v * inv, -(g_u.mul_add(u, g_v * vv)) * inv];
+                for k in 0..3 {
+                    a_a[k] = gc[k].mul_add(lx, a_a[k]);
+                    row_gc[k] += gc[k];
+                }
+            }
+            for k in 0..3 {
+                a_b[k] = row_gc[k].mul_add(v(ly), a_b[k]);
+                a_c[k] += row_gc[k];
+            }
+        }
+        grads[j] = to_proj_grad(
+            s,
+            x0,
+            y0,
+            &Accum {
+                color: a_color,
+                normal: a_normal,
+                opacity: a_opacity,
+                mz: a_mz,
+                mean: a_mean,
+                a: a_a,
+                b: a_b,
+                c: a_c,
+            },
+        );
+    }
+    grads
+}
+
+/// Per-entry gradient sums of the backward kernel (eight lanes each).
+struct Accum {
+    color: [f32x8; 3],
+    normal: [f32x8; 3],
+    opacity: f32x8,
+    /// `dL/d(M20, M21, M22)` through the intersection depth.
+    mz: [f32x8; 3],
+    /// `dL/d` projected centre.
+    mean: [f32x8; 2],
+    /// `dL/dA`, `dL/dB` (local), `dL/dC'`.
+    a: [f32x8; 3],
+    b: [f32x8; 3],
+    c: [f32x8; 3],
+}
+
+/// Reduces the lanes and takes the `A`, `B`, `C'` and centre gradients back to `dL/dM` (in
+/// `f64`).
+fn to_proj_grad(s: &Projected, x0: usize, y0: usize, acc: &Accum) -> ProjGrad {
+    let r = |x: &f32x8| x.reduce_add() as f64;
+    let (ox, oy) = origin(x0, y0);
+    let gc = acc.c.map(|x| r(&x));
+    let ga = [0, 1, 2].map(|k| r(&acc.a[k]) + ox * gc[k]);
+    let gb = [0, 1, 2].map(|k| r(&acc.b[k]) + oy * gc[k]);
+    let m = &s.m;
+    let m0 = [m[0], m[1], m[2]];
+    let m1 = [m[3], m[4], m[5]];
+    let m2 = [m[6], m[7], m[8]];
+    // A = M1 x M2, B = M2 x M0, C = M0 x M1; d(x . (p x q)) / dp = q x x, / dq = x x p.
+    let add = |a: [f64; 3], b: [f64; 3]| [a[0] + b[0], a[1] + b[1], a[2] + b[2]];
+    let g0 = add(cross(&gb, &m2), cross(&m1, &gc));
+    let g1 = add(cross(&m2, &ga), cross(&gc, &m0));
+    let g2 = add(cross(&ga, &m1), cross(&m0, &gb));
+    let mut gm = [
+        g0[0], g0[1], g0[2], g1[0], g1[1], g1[2], g2[0], g2[1], g2[2],
+    ];
+    for k in 0..3 {
+        gm[6 + k] += r(&acc.mz[k]);
+    }
+    // pi = (M02 / M22, M12 / M22).
+    let (gmx, gmy) = (r(&acc.mean[0]), r(&acc.mean[1]));
+    let inv_z = 1.0 / m[8];
+    gm[2] += gmx * inv_z;
+    gm[5] += gmy * inv_z;
+    gm[8] -= (gmx * s.mean2d[0] + gmy * s.mean2d[1]) * inv_z;
+    ProjGrad {
+        m: gm,
+        opacity: r(&acc.opacity),
+        color: acc.color.map(|x| r(&x)),
+        normal: acc.normal.map(|x| r(&x)),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn exp8_is_accurate_on_the_kernel_range() {
+        let mut worst = 0.0f64;
+        for i in 0..=8_000 {
+            let x: [f32; 8] = std::array::from_fn(|k| -6.0 * (8 * i + k) as f32 / 64_000.0);
+            let e = exp8(f32x8::new(x)).to_array();
+            for k in 0..8 {
+                let want = (x[k] as f64).exp();
+                worst = worst.max((e[k] as f64 - want).abs() / want);
+            }
+        }
+        assert!(worst < 4e-7, "{worst:e}");
+    }
+
+    #[test]
+    fn cofactor_form_matches_the_cross_product_of_the_planes() {
+        // h_u x h_v at a global sample p equals l_x A + l_y B + C' at the local one.
+        let m = [3.0, -1.0, 420.0, 0.5, 2.0, 250.0, 0.01, -0.02, 0.9];
+        let (x0, y0) = (320.0, 176.0);
+        let (px, py) = (329.5, 181.5);
+        let hu = [px * m[6] - m[0], px * m[7] - m[1], px * m[8] - m[2]];
+        let hv = [py * m[6] - m[3], py * m[7] - m[4], py * m[8] - m[5]];
+        let want = cross(&hu, &hv);
+        let r0 = [m[0], m[1], m[2]];
+        let r1 = [m[3], m[4], m[5]];
+        let r2 = [m[6], m[7], m[8]];
+        let a = cross(&r1, &r2);
+        let b = cross(&r2, &r0);
+        let c = cross(&r0, &r1);
+        for k in 0..3 {
+            let cl = c[k] + x0 * a[k] + y0 * b[k];
+            let got = (px - x0) * a[k] + (py - y0) * b[k] + cl;
+            assert!((got - want[k]).abs() < 1e-9 * want[k].abs().max(1.0), "{k}");
+        }
+    }
+
+    #[test]
+    fn vector_spans_equal_the_scalar_row_spans() {
+        use crate::model::{Splat, SplatModel};
+        use rand::{Rng, SeedableRng};
+        use sixdope_geom::{Mat3, Vec3, so3};
+        let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let mut m = SplatModel::new();
+        for _ in 0..400 {
+            let rot = so3::exp(&Vec3::new(
+                r.random_range(-3.0..3.0),
+                r.random_range(-3.0..3.0),
+                r.random_range(-3.0..3.0),
+            ));
+            m.push(Splat {
+                mean: [
+                    r.random_range(-0.3..0.3),
+                    r.random_range(-0.3..0.3),
+                    r.random_range(0.2..1.5),
+                ],
+                quat: crate::model::matrix_to_quat(&rot),
+                scales: [r.random_range(0.001..0.02), r.random_range(0.0001..0.02)],
+                opacity: r.random_range(0.05..0.99),
+                color: [0.5; 3],
+            });
+        }
+        let k = Mat3::new(500.0, 0.0, 320.0, 0.0, 500.0, 240.0, 0.0, 0.0, 1.0);
+        let proj: Vec<Projected> =
+            crate::project::project_all(&m, &k, &Mat3::identity(), &Vec3::zeros(), 640, 480)
+                .into_iter()
+                .flatten()
+                .collect();
+        let tiles = Tiles::build(&proj, 640, 480);
+        let mut rows = 0;
+        for t in 0..tiles.n_tiles() {
+            let (x0, y0, x1, y1) = tiles.rect(t);
+            for &e in &tiles.entries[tiles.offsets[t]..tiles.offsets[t + 1]] {
+                let s = &proj[e as usize];
+                let Some(b) = clip(s, x0, y0, x1, y1) else {
+                    continue;
+                };
+                let sp = spans(s, x0, y0, b);
+                for y in y0..y1 {
+                    let got = sp[y - y0];
+                    let want = if (b.2..=b.3).contains(&y) {
+                        crate::raster::row_span(s, y, b.0, b.1)
+                    } else {
+                        None
+                    };
+                    match want {
+                        Some((l, h)) => {
+                            rows += 1;
+                            assert_eq!((got.0 as usize + x0, got.1 as usize + x0), (l, h));
+                        }
+                        None => assert!(got.0 > got.1, "row {y}: {got:?}"),
+                    }
+                }
+            }
+        }
+        assert!(rows > 1000, "{rows}");
+    }
+}
