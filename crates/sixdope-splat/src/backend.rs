@@ -291,13 +291,18 @@ fn cpu_forward(
     let all = project::project_all(model, &k, &pose.rotation, &pose.translation, w, h);
     // Depth order (ties by index: a total order, so the result is unique): sort small keys,
     // then gather, rather than moving the large `Projected` records around.
-    let mut keys: Vec<(f64, u32, usize)> = all
+    // Visible depths are at least NEAR_PLANE > 0, and the bits of positive finite floats order
+    // as the floats do, so integer keys give the same order as comparing the depths.
+    let mut keys: Vec<(u64, u32)> = all
         .iter()
-        .enumerate()
-        .filter_map(|(pos, p)| p.as_ref().map(|p| (p.depth, p.idx, pos)))
+        .flatten()
+        .map(|p| (p.depth.to_bits(), p.idx))
         .collect();
-    keys.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
-    let proj: Vec<Projected> = keys.iter().filter_map(|&(_, _, pos)| all[pos]).collect();
+    keys.sort_unstable();
+    let proj: Vec<Projected> = keys
+        .iter()
+        .filter_map(|&(_, idx)| all[idx as usize])
+        .collect();
     let tiles = Tiles::build(&proj, w, h);
     let per_tile = match precision {
         Precision::F64 => raster::forward(&proj, &tiles),

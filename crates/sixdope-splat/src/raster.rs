@@ -136,8 +136,9 @@ struct Row {
 }
 
 /// Columns `[lo, hi]` of row `y` (clipped to `[xa, xb]`) where splat `s` can reach alpha 1/255:
-/// the hull of the cut-off conic's chord and the 2D filter circle's chord.
-#[inline(always)]
+/// the hull of the cut-off conic's chord and the 2D filter circle's chord. Scalar reference of
+/// the kernels' four-rows-at-a-time `raster32::spans` (tests and work counts).
+#[cfg(test)]
 pub(crate) fn row_span(s: &Projected, y: usize, xa: usize, xb: usize) -> Option<(usize, usize)> {
     let Some(q) = s.conic else {
         return Some((xa, xb));
@@ -424,10 +425,12 @@ fn forward_tile(
         let (m6, m7, m8) = (c(s.m[6]), c(s.m[7]), c(s.m[8]));
         let col = s.color.map(c);
         let nrm = s.normal.map(c);
+        let sp = crate::raster32::spans(s, x0, y0, (xa, xb, ya, yb));
         for y in ya..=yb {
-            let Some((xl, xh)) = row_span(s, y, xa, xb) else {
+            let (xl, xh) = (sp[y - y0].0 as usize + x0, sp[y - y0].1 as usize + x0);
+            if xl > xh {
                 continue;
-            };
+            }
             let r = row(s, y);
             let (a0, a1, a2) = (c(r.a[0]), c(r.a[1]), c(r.a[2]));
             let (b0, b1, b2) = (c(r.b[0]), c(r.b[1]), c(r.b[2]));
@@ -737,10 +740,12 @@ where
         let mut a_normal = [zero; 3];
         let mut a_opacity = zero;
         let mut a_m = [zero; 9];
+        let sp = crate::raster32::spans(s, x0, y0, (xa, xb, ya, yb));
         for y in ya..=yb {
-            let Some((xl, xh)) = row_span(s, y, xa, xb) else {
+            let (xl, xh) = (sp[y - y0].0 as usize + x0, sp[y - y0].1 as usize + x0);
+            if xl > xh {
                 continue;
-            };
+            }
             let r = row(s, y);
             let (a0, a1, a2) = (c(r.a[0]), c(r.a[1]), c(r.a[2]));
             let (b0, b1, b2) = (c(r.b[0]), c(r.b[1]), c(r.b[2]));

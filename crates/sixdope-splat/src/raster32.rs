@@ -234,7 +234,7 @@ fn local_x(cx: usize) -> f32 {
 /// cut-off conic and of the 2D filter circle. The same math as `raster::row_span`, four rows per
 /// `f64x4`, with the same conservative margin of 1e-3 pixel.
 #[inline(always)]
-fn spans(
+pub(crate) fn spans(
     s: &Projected,
     x0: usize,
     y0: usize,
