@@ -19,6 +19,14 @@
 //! name = "synthetic box"
 //! synth = { model = "builtin:box", frames = 300, seed = 1, speed_deg = 3.0, occluders = 1, noise = "realsense" }
 //! ```
+//!
+//! (`synth` also takes `motion`, `width` and `height`; `mesh` is another name of `gt_mesh`; a
+//! synthetic entry's GT mesh is the generator's model unless given.)
+//!
+//! By default every sequence runs with the full system (tracker and object field, so that the
+//! fused `mesh.ply` gives a Chamfer distance); `--no-field` gives a quick tracker-only table and
+//! `--ablation` runs each sequence in every configuration of the paper's Table 3 (plus tracker
+//! only), writing `OUT/<sequence>/<configuration>/`. The tables are rewritten after every run.
 
 use std::path::{Path, PathBuf};
 
@@ -178,6 +186,12 @@ struct SynthEntry {
     noise: Option<String>,
     #[serde(default)]
     motion: Option<String>,
+    /// Image width, pixels (the height is 3/4 of it unless given).
+    #[serde(default)]
+    width: Option<usize>,
+    /// Image height, pixels.
+    #[serde(default)]
+    height: Option<usize>,
 }
 
 /// One row of the results table: one sequence in one configuration.
@@ -286,6 +300,12 @@ fn synth_config(e: &SynthEntry, base: &Path) -> anyhow::Result<sixdope_synth::Sy
     }
     if let Some(v) = &e.motion {
         c.motion = v.parse().map_err(anyhow::Error::msg)?;
+    }
+    if let Some(w) = e.width {
+        c.width = w;
+        c.height = e.height.unwrap_or(w * 3 / 4);
+    } else if let Some(h) = e.height {
+        c.height = h;
     }
     c.validate()?;
     Ok(c)

@@ -126,6 +126,7 @@ pub fn write_report(inputs: &ReportInputs<'_>) -> anyhow::Result<PathBuf> {
             let text = match v {
                 serde_json::Value::Array(_) | serde_json::Value::Object(_) => continue,
                 serde_json::Value::String(t) => t.clone(),
+                serde_json::Value::Null => "–".to_string(),
                 serde_json::Value::Number(n) if n.is_f64() => {
                     format!("{:.3}", n.as_f64().unwrap_or(f64::NAN))
                 }

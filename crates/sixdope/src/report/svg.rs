@@ -162,6 +162,13 @@ impl LinePlot {
         axes(&mut out, xr, yr);
         let sx = |x: f64| L + (x - xr.0) / (xr.1 - xr.0) * (W - L - R);
         let sy = |y: f64| H - B - (y.clamp(yr.0, yr.1) - yr.0) / (yr.1 - yr.0) * (H - T - B);
+        // The legend goes on top of the curves, on a white box so that it stays readable.
+        let mut legend = format!(
+            r##"<rect x="{}" y="{}" width="104" height="{}" fill="white" fill-opacity="0.85" stroke="#ccc"/>"##,
+            W - R - 114.0,
+            T + 2.0,
+            14.0 * self.series.len() as f64 + 6.0
+        );
         for (k, s) in self.series.iter().enumerate() {
             let mut d = String::new();
             let mut pen_down = false;
@@ -186,7 +193,7 @@ impl LinePlot {
             );
             let ly = T + 12.0 + 14.0 * k as f64;
             let _ = write!(
-                out,
+                legend,
                 r#"<line x1="{0}" y1="{1}" x2="{2}" y2="{1}" stroke="{3}" stroke-width="2"/><text x="{4}" y="{5}">{6}</text>"#,
                 W - R - 110.0,
                 ly,
@@ -196,6 +203,9 @@ impl LinePlot {
                 ly + 4.0,
                 esc(&s.label)
             );
+        }
+        if !self.series.is_empty() {
+            out.push_str(&legend);
         }
         out.push_str("</svg>");
         out

@@ -314,7 +314,7 @@ mod tests {
     #[test]
     fn splat_render_covers_the_centre_and_leaves_the_corners() {
         let mut m = SplatModel::default();
-        m.push(sixdope_splat::Splat {
+        m.push(sixdope_splat::model::Splat {
             mean: [0.0, 0.0, 0.0],
             quat: [1.0, 0.0, 0.0, 0.0],
             scales: [0.02, 0.02],
