@@ -539,6 +539,7 @@ where
         let mut a_a = [zero; 3];
         let mut a_b = [zero; 3];
         let mut a_c = [zero; 3];
+        let mut touched = false;
         let sp = spans(s, x0, y0, (xa, xb, ya, yb));
         for (ry, &(xl, xh)) in sp.iter().enumerate().take(yb - y0 + 1).skip(ya - y0) {
             let (xl, xh) = (xl as usize, xh as usize);
@@ -563,6 +564,7 @@ where
                 if !ok.any() {
                     continue;
                 }
+                touched = true;
                 let alpha = ok.bitselect(ev.alpha, zero);
                 let u = ok.bitselect(ev.u, zero);
                 let vv = ok.bitselect(ev.v, zero);
@@ -641,6 +643,10 @@ where
                 a_b[k] = row_gc[k].mul_add(v(ly), a_b[k]);
                 a_c[k] += row_gc[k];
             }
+        }
+        if !touched {
+            // Composited nowhere in this tile: the gradient stays zero.
+            continue;
         }
         grads[j] = to_proj_grad(
             s,
