@@ -6,8 +6,13 @@ SDK of the same version (0.36) and holds what the logger promises.
     cargo run --release -p sixdope --features rerun --example rerun_smoke -- /tmp/smoke.rrd 6
     /tmp/rrvenv/bin/python crates/sixdope/examples/check_rrd.py /tmp/smoke.rrd --frames 6
 
+A tracking run's recording is checked the same way:
+
+    sixdope track SEQ --out OUT --rerun /tmp/run.rrd      # a build with --features rerun
+    /tmp/rrvenv/bin/python crates/sixdope/examples/check_rrd.py /tmp/run.rrd --frames N
+
 Prints the store summary (one line per chunk), checks every expected (entity, component) column,
-the frame timeline of the images, decodes one colour/depth frame and compares the measured depth
+the frame timeline of the images (the field's render only at some of them in a tracking run), decodes one colour/depth frame and compares the measured depth
 with the logged object pose. Works on any recording of the logger (a tracking run's too): it needs
 at least one keyframe and one point set, whatever their names. Exits non-zero on the first failed
 check.
@@ -106,9 +111,15 @@ def main() -> None:
     print(f"/world/camera/rgb frames: {rgb_frames}")
     if args.frames is not None and rgb_frames != list(range(args.frames)):
         fail(f"expected frames 0..{args.frames - 1}")
-    for e in ["/world/camera/depth", "/world/object", "/render/rgb", "/timing/ms"]:
+    for e in ["/world/camera/depth", "/world/object", "/timing/ms"]:
         if sorted(frames_of[e]) != rgb_frames:
             fail(f"{e} frames {sorted(frames_of[e])} differ from the images'")
+    # The field's render is logged when a new model arrives: every frame in the smoke example,
+    # only at the frames where a training round finished in a tracking run.
+    render_frames = sorted(frames_of["/render/rgb"])
+    if not render_frames or not set(render_frames) <= set(rgb_frames):
+        fail(f"/render/rgb frames {render_frames} are not a non-empty subset of the images'")
+    print(f"/render/rgb frames: {render_frames}")
 
     # Decode frame 0: sizes must agree with the pinhole, the depth must be metric and consistent
     # with the logged object translation (the synthetic object sits ~0.65 m in front).
