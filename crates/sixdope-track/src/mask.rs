@@ -134,19 +134,32 @@ pub struct PropagationConfig {
     /// than this behind its back surface are background, metres.
     pub gate_tol: f64,
     /// How far (pixels) the region may grow beyond the projected support: covers the
-    /// keyframes' eroded borders and pose-prediction error.
+    /// keyframes' eroded borders and pose-prediction error ...
     pub grow_px: usize,
+    /// ... plus this fraction of the support's size (square root of its pixel count), so that
+    /// more of a surface turning into view, which no keyframe has seen yet, is taken in. Off
+    /// (0) by default: on mustard0 a wider band lets shadows and the gripper in (mean IoU 0.897
+    /// with 0, 0.874 with 0.15), on a synthetic box turning a new face in after a full
+    /// occlusion it gains little (0.856 with 0, 0.861 with 0.15).
+    pub grow_frac: f64,
     /// Largest depth step between 4-neighbours still grown over, metres (plus
     /// `grow_jump_rel` times the depth).
     pub grow_jump: f64,
     /// Depth-proportional part of the growing step (a slanted surface's steps grow with depth).
     pub grow_jump_rel: f64,
     /// With colour: largest colour step between 4-neighbours still grown over (sum of the
-    /// absolute RGB differences, 0..765): the growing stops at colour edges too, so that a
-    /// surface touching the object at the same depth (a table, a gripper) is not taken in.
+    /// absolute RGB differences, 0..765; 765 turns it off). Lenient by default, as textures
+    /// have sharp edges inside the object (a textured synthetic box: mean IoU 0.920 with 60,
+    /// 0.964 with 150); the colour likelihoods below do most of the work.
     pub grow_colour_step: u16,
-    /// Also grow into pixels without a depth reading when the colour continues (the object's
-    /// silhouette often has no depth), carrying the last measured depth along.
+    /// With colour, a pixel is not grown into when its colour (8 levels per channel) is
+    /// likelier in the background around the band than on the depth-confirmed object and more
+    /// than this share of the background samples has it (0: any background sample): a surface
+    /// touching the object at the same depth (a table, a shadow, a gripper) is left out.
+    pub background_colour_share: f64,
+    /// Also grow into pixels without a depth reading whose colour is likelier on the object
+    /// than in the background (the object's silhouette often has no depth), carrying the last
+    /// measured depth along.
     pub grow_no_depth: bool,
     /// Holes (enclosed non-mask regions) up to this share of the mask's area are filled.
     pub max_hole_frac: f64,
@@ -164,9 +177,11 @@ impl Default for PropagationConfig {
             confirm_tol: 0.015,
             gate_tol: 0.02,
             grow_px: 12,
+            grow_frac: 0.0,
             grow_jump: 0.004,
             grow_jump_rel: 0.006,
-            grow_colour_step: 60,
+            grow_colour_step: 150,
+            background_colour_share: 0.0,
             grow_no_depth: true,
             max_hole_frac: 0.02,
             min_piece_frac: 0.02,
@@ -288,7 +303,13 @@ pub fn propagate_mask(
     }
     // 2. The band the region may grow into, and the box around it where background colours
     //    are sampled.
-    let g = cfg.grow_px;
+    let support_est = zmin[..]
+        .iter()
+        .skip(by0 * w)
+        .take((by1 - by0) * w)
+        .filter(|z| z.is_finite())
+        .count();
+    let g = cfg.grow_px + (cfg.grow_frac * (support_est as f64).sqrt()).round() as usize;
     let (gx0, gy0) = (bx0.saturating_sub(g), by0.saturating_sub(g));
     let (gx1, gy1) = ((bx1 + g).min(w), (by1 + g).min(h));
     let band = dilate_support(&zmin, w, (gx0, gy0, gx1, gy1), g);
@@ -356,15 +377,23 @@ pub fn propagate_mask(
         fg_hist.iter().map(|&v| v as f64).sum::<f64>(),
         bg_hist.iter().map(|&v| v as f64).sum::<f64>(),
     );
-    // Object-like colour: the object's colour likelihood at least the background's (Laplace
-    // smoothed); true without colour or without samples of either.
-    let object_colour = |i: usize| {
+    // Colour likelihoods on the object and in the background (Laplace smoothed). `strict`:
+    // the object's at least the background's; otherwise only a common background colour that
+    // is likelier there fails. True without colour or without samples of either.
+    let min_bg = (cfg.background_colour_share * n_bg).max(0.5);
+    let object_colour = |i: usize, strict: bool| {
         colour.is_none_or(|c| {
             if n_fg < 1.0 || n_bg < 1.0 {
                 return true;
             }
             let b = bin(c[i]);
-            (fg_hist[b] as f64 + 0.5) / (n_fg + 256.0) >= (bg_hist[b] as f64 + 0.5) / (n_bg + 256.0)
+            let pf = (fg_hist[b] as f64 + 0.5) / (n_fg + 256.0);
+            let pb = (bg_hist[b] as f64 + 0.5) / (n_bg + 256.0);
+            if strict {
+                pf >= pb
+            } else {
+                pf >= pb || (bg_hist[b] as f64) < min_bg
+            }
         })
     };
     let colour_step_ok = |a: usize, b: usize| {
@@ -378,7 +407,7 @@ pub fn propagate_mask(
     };
     if cfg.keep_no_depth {
         for i in no_depth {
-            if object_colour(i) {
+            if object_colour(i, true) {
                 mask[i] = true;
                 queue.push_back((i, zmin[i]));
             }
@@ -400,10 +429,10 @@ pub fn propagate_mask(
                 // Support pixels were classified already.
                 return;
             }
-            if !colour_step_ok(i, q) || !object_colour(q) {
+            let zq = d[q];
+            if !colour_step_ok(i, q) || !object_colour(q, !valid_depth(zq)) {
                 return;
             }
-            let zq = d[q];
             if valid_depth(zq) {
                 if (zq - zp).abs() <= step && zq >= lo && zq <= hi {
                     mask[q] = true;
@@ -689,6 +718,53 @@ mod tests {
         let iou = p.mask.iou(&visible);
         assert!(iou > 0.95, "IoU {iou} with the visible part");
         assert!(p.quality < 0.8 && p.quality > 0.3, "quality {}", p.quality);
+    }
+
+    #[test]
+    fn colour_keeps_a_surface_touching_the_object_at_the_same_depth_out() {
+        // The face of `scene` (yellow) stands on a grey strip at the same depth: depth alone
+        // cannot tell them apart, colour can.
+        let (mut d, m) = scene(160.0, 120.0);
+        let (_, y1) = (0..H)
+            .filter(|&y| m[(160, y)])
+            .fold((H, 0), |a, y| (a.0.min(y), y));
+        let strip = |x: usize, y: usize| y > y1 && y <= y1 + 25 && (100..220).contains(&x);
+        for y in 0..H {
+            for x in 0..W {
+                if strip(x, y) {
+                    d[(x, y)] = 0.5;
+                }
+            }
+        }
+        let rgb = Image::from_fn(W, H, |x, y| {
+            if m[(x, y)] {
+                [220, 190, 30]
+            } else if strip(x, y) {
+                [150, 150, 150]
+            } else {
+                [60, 60, 70]
+            }
+        });
+        let kf = keyframe(&d, &m, Se3::identity());
+        let cfg = PropagationConfig::default();
+        let kfs = std::slice::from_ref(&kf);
+        let with = propagate_mask(kfs, &Se3::identity(), &d, Some(&rgb), &cam(), &cfg);
+        let without = propagate_mask(kfs, &Se3::identity(), &d, None, &cam(), &cfg);
+        let (iw, io) = (with.mask.iou(&m), without.mask.iou(&m));
+        assert!(iw > 0.97, "with colour: IoU {iw}");
+        assert!(io < 0.9, "depth only should leak into the strip: IoU {io}");
+        let leaked = |p: &PropagatedMask| {
+            (0..H)
+                .flat_map(|y| (0..W).map(move |x| (x, y)))
+                .filter(|&(x, y)| strip(x, y) && p.mask[(x, y)])
+                .count()
+        };
+        assert_eq!(leaked(&with), 0);
+        assert!(leaked(&without) > 100);
+        // A colour image of another size is ignored (depth only).
+        let small = Image::filled(10, 10, [0u8; 3]);
+        let p = propagate_mask(kfs, &Se3::identity(), &d, Some(&small), &cam(), &cfg);
+        assert_eq!(p.mask.count(), without.mask.count());
     }
 
     #[test]
