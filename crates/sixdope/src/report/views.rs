@@ -152,8 +152,9 @@ pub fn render_mesh(mesh: &TriMesh, camera: &PinholeCamera, view: &View) -> MeshR
             continue;
         }
         let p = idx.map(|i| cam_pts[i]);
+        // Also skips NaN vertices: a NaN is never finite.
         if p.iter()
-            .any(|q| !(q.z > 0.01) || !q.iter().all(|v| v.is_finite()))
+            .any(|q| !q.iter().all(|v| v.is_finite()) || q.z <= 0.01)
         {
             continue;
         }
