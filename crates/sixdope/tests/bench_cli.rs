@@ -110,7 +110,14 @@ fn no_field_gives_a_tracker_only_table_and_a_report() {
     let dir = tempfile::tempdir().unwrap();
     let suite = write_suite(dir.path(), 6);
     let out = dir.path().join("out");
+    // A model left by an earlier run into the same folder is not this run's.
+    std::fs::create_dir_all(out.join("box")).unwrap();
+    std::fs::write(out.join("box").join("mesh.ply"), "stale").unwrap();
     let (md, json) = bench(&["--no-field"], &suite, &out);
+    assert!(
+        !out.join("box").join("mesh.ply").exists(),
+        "stale mesh.ply kept"
+    );
     let rows = json["rows"].as_array().unwrap();
     assert_eq!(rows.len(), 1);
     assert_eq!(rows[0]["config"], "tracker_only");

@@ -423,6 +423,14 @@ fn run_entry(
         rerun: None,
         realtime: None,
     };
+    // A previous run into the same folder must not lend this one its model (a tracker-only
+    // run writes none, and the Chamfer distance and report read these files).
+    for stale in ["gaussians.ply", "mesh.ply", "report.html"] {
+        let p = out.join(stale);
+        if p.exists() {
+            std::fs::remove_file(&p).with_context(|| format!("cannot remove {}", p.display()))?;
+        }
+    }
     let mut run = track_sequence(seq, &opts, out)?;
     let mut notes = Vec::new();
     let mut evaluation = None;
