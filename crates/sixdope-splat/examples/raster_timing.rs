@@ -92,6 +92,11 @@ fn time_scene(
             r.saved.intersections(),
             w * h
         );
+        let (cand, live, pairs) = r.saved.work();
+        println!(
+            "  work: {cand} candidate splat-pixel visits, {live} to unsaturated pixels, \
+             {pairs} composited pairs"
+        );
         for with_backward in [false, true] {
             let (t0, c0) = (Instant::now(), cpu_seconds());
             let mut best = f64::INFINITY;

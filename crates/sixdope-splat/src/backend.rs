@@ -151,9 +151,11 @@ pub struct CpuBackend;
 
 /// The CPU backend with `f32` per-pixel kernels ([`Precision::F32`]): same tiles, lists,
 /// cut-off rules, outputs and gradients as [`CpuBackend`] (projection, sorting and the chain
-/// rule to the parameters stay `f64`), eight pixels per AVX vector instead of four, so it is
-/// several times faster. Outputs agree with the `f64` reference to about `1e-6`; deterministic
-/// for a fixed thread count. A render must be differentiated by the backend that made it.
+/// rule to the parameters stay `f64`), eight pixels per AVX vector instead of four: about 1.3x
+/// (20k-splat object crop) to 1.6x (100k splats at 640x480) less CPU time per forward +
+/// backward than [`CpuBackend`] on the benchmark scenes. Outputs agree with the `f64` reference
+/// to about `1e-6` (depths to about `1e-5` relative near grazing incidence); deterministic for a
+/// fixed thread count. A render must be differentiated by the backend that made it.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct CpuBackendF32;
 
@@ -199,10 +201,10 @@ impl CpuSaved {
         self.proj.len()
     }
 
-    /// Work counts of this render: (candidate pixel visits, visits to unsaturated pixels,
-    /// composited splat-pixel pairs). For profiling tests.
-    #[cfg(test)]
-    pub(crate) fn work(&self) -> (usize, usize, usize) {
+    /// Work counts of this render, for profiling: (candidate pixel visits inside the splats'
+    /// row spans, visits to pixels not yet saturated, composited splat-pixel pairs). Recomputed
+    /// by the scalar `f64` reference loop (single-threaded, slower than a render).
+    pub fn work(&self) -> (usize, usize, usize) {
         raster::count_work(&self.proj, &self.tiles)
     }
 

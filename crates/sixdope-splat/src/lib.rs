@@ -41,21 +41,27 @@
 //! # Performance
 //! Work is proportional to the number of composited splat-pixel pairs: per tile, splats are
 //! visited in depth order and each only over the pixels of its exact cut-off span (the chord of
-//! the `alpha = 1/255` conic and of the 2D filter circle on every row), so almost every visit
-//! composites (the 20k-splat benchmark object: 1.14 M candidate visits, 0.89 M composited
-//! pairs, about 48 splats per covered pixel). The forward and backward inner loops run four
-//! pixels of a row at a time in `f64x4` lanes of the safe SIMD crate `wide` (two SSE2 registers
-//! each on the baseline x86-64 target), branch-free within a chunk: lanes that do not composite
-//! are masked (forward) or neutralised to zero weight and gradient (backward). The kernel's `exp`
-//! (`exp(x / 16)^16` by a polynomial) uses only multiplications and additions, so the scalar
-//! reference, the forward and the backward kernels agree bit for bit on every cut-off decision.
-//! `benches/raster.rs` (criterion) and `examples/raster_timing.rs` (wall and CPU time per
-//! iteration) time the two reference scenes; see the crate's report for figures. The limit is
-//! now `f64` arithmetic at two lanes per SSE2 instruction (about 30 flops, one division forward
-//! and about 150 flops, two divisions backward per pair); a build with AVX enabled (which
-//! `wide` picks up at compile time) would run the same code on four-lane registers (not
-//! measured here), and a GPU backend behind the same [`Backend`] trait is the way to the 10 ms
-//! goal.
+//! the `alpha = 1/255` conic and of the 2D filter circle on every row, computed four rows at a
+//! time), so almost every visit composites ([`CpuSaved::work`] counts them: the 20k-splat
+//! benchmark object has 1.13 M candidate visits and 0.89 M composited pairs, about 48 splats per
+//! covered pixel; the 100k-splat 640x480 scene 16.0 M and 13.9 M). The inner loops run a row's
+//! pixels in SIMD lanes of the safe crate `wide` (AVX2 + FMA in the workspace's x86-64-v3
+//! build): four `f64` lanes in [`CpuBackend`], eight `f32` lanes in [`CpuBackendF32`], branch-free
+//! within a chunk: lanes that do not composite are masked (forward) or neutralised to zero
+//! weight and gradient (backward). Each kernel's `exp` uses only multiplications, additions and
+//! bit operations, so its forward and backward passes agree bit for bit on every cut-off
+//! decision. `benches/raster.rs` (criterion) and `examples/raster_timing.rs` (wall and CPU time
+//! per iteration, work counts) time the two reference scenes with both kernels.
+//!
+//! Measured on the 2-core development machine (CPU time per forward + backward, both threads
+//! summed, under a load average of 11-13 from other jobs): 20k object crop 110 ms (`f64`) and
+//! 83 ms (`f32`); 100k scene 990 ms and 610 ms. The `f32` kernels spend about 100 instructions
+//! per composited pair forward and 165 backward (callgrind, 20k scene), against about 30 and 150
+//! flops of arithmetic: the rest is lane waste (a row span of the object's 5-12 px splats fills
+//! about 40% of an 8-lane chunk), per-row and per-entry set-up, and loads and stores of the
+//! per-pixel state. The goals (10 ms and 150 ms wall on two cores) need about 4x (20k) and 2x
+//! (100k) more throughput than this; a GPU backend behind the same [`Backend`] trait is the way
+//! there.
 
 pub mod adam;
 pub mod backend;

@@ -99,7 +99,6 @@ fn tile_range(p: &Projected) -> (usize, usize, usize, usize) {
 
 /// Everything the per-pixel math derives from one splat at one pixel (scalar reference of the
 /// 4-lane kernels, used by the work counts).
-#[cfg(test)]
 #[allow(dead_code)]
 struct Hit {
     /// `1 / (h_u x h_v).z`.
@@ -137,8 +136,7 @@ struct Row {
 
 /// Columns `[lo, hi]` of row `y` (clipped to `[xa, xb]`) where splat `s` can reach alpha 1/255:
 /// the hull of the cut-off conic's chord and the 2D filter circle's chord. Scalar reference of
-/// the kernels' four-rows-at-a-time `raster32::spans` (tests and work counts).
-#[cfg(test)]
+/// the kernels' four-rows-at-a-time `raster32::spans` (tests and [`count_work`]).
 pub(crate) fn row_span(s: &Projected, y: usize, xa: usize, xb: usize) -> Option<(usize, usize)> {
     let Some(q) = s.conic else {
         return Some((xa, xb));
@@ -213,7 +211,6 @@ const EXP_C: f64 = 0.829_029_118_180_400_4;
 /// degree-10 Taylor polynomial (Estrin's scheme); relative error below 1e-12. It uses only
 /// multiplications and additions, so the scalar version and the 4-lane [`exp_neg4`] give
 /// bit-identical results (the forward and backward passes must agree on every cut-off).
-#[cfg(test)]
 fn exp_neg(x: f64) -> f64 {
     let r = x * 0.0625 + 0.1875;
     let r2 = r * r;
@@ -255,7 +252,6 @@ fn exp_neg4(x: f64x4) -> f64x4 {
 
 /// Evaluates splat `s` at the pixel of column `x` on row `r`; `None` when it does not
 /// contribute (ray parallel to the splat, or alpha below 1/255).
-#[cfg(test)]
 fn hit(s: &Projected, r: &Row, x: usize) -> Option<Hit> {
     let px = x as f64 + 0.5;
     let dx = s.mean2d[0] - px;
@@ -522,7 +518,6 @@ fn forward_tile(
 
 /// Work counts of a forward pass (for profiling): candidate pixel visits inside the row spans,
 /// visits to pixels not yet saturated, and splat-pixel pairs that were composited.
-#[cfg(test)]
 pub(crate) fn count_work(proj: &[Projected], tiles: &Tiles) -> (usize, usize, usize) {
     let (mut cand, mut live, mut hits) = (0, 0, 0);
     for t in 0..tiles.n_tiles() {
