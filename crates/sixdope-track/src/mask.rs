@@ -264,7 +264,7 @@ pub fn propagate_mask(
         let zoom = camera.fx / kf.obs.camera.fx.max(1e-9);
         for v in kf.obs.vertices.as_slice().iter().flatten() {
             let c = t.transform_point(v);
-            if !(c.z > 1e-3) {
+            if c.z.is_nan() || c.z <= 1e-3 {
                 continue;
             }
             let Some(uv) = camera.project(&c) else {

@@ -291,3 +291,41 @@ fn mustard0_first_mask_only_meets_the_live_targets() {
     assert!(adds >= 93.0 && add >= 85.0 && iou >= 0.85, "{}", r.stdout);
     assert_eq!(r.summary["masks"]["iou_frames"], 736, "{}", r.summary);
 }
+
+/// Measured: 40 frames with an occluder crossing, mean IoU 0.976 (lowest 0.931); 20 frames here.
+#[test]
+fn demo_first_mask_only_scores_against_the_exact_masks() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("demo");
+    let o = Command::new(exe())
+        .args([
+            "demo",
+            "--quiet",
+            "--no-field",
+            "--no-report",
+            "--first-mask-only",
+            "--frames",
+            "20",
+            "--width",
+            "320",
+            "--out",
+        ])
+        .arg(&out)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(
+        stdout.contains("mask IoU vs the sequence's masks"),
+        "{stdout}"
+    );
+    assert_eq!(std::fs::read_dir(out.join("masks")).unwrap().count(), 20);
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(s["masks"]["iou_frames"], 19, "{s}");
+    assert!(s["masks"]["mean_iou"].as_f64().unwrap() > 0.9, "{s}");
+}

@@ -1,7 +1,8 @@
 //! `sixdope demo`: renders a built-in synthetic RGB-D sequence in memory (no files needed), tracks
 //! it with the model-free tracker and prints ADD / ADD-S against the exact ground truth, and where
 //! the outputs are (poses, per-frame log, summary, ground-truth poses and model points, so that
-//! `sixdope eval` can re-score them).
+//! `sixdope eval` can re-score them). `--first-mask-only` runs it as live use: only the first
+//! frame's mask is given, the others are propagated and scored against the exact masks.
 
 use std::path::PathBuf;
 
@@ -10,7 +11,8 @@ use sixdope_synth::{ModelSpec, NoiseLevel, SynthConfig, SynthSequence};
 use sixdope_track::TrackerConfig;
 
 use super::track::{
-    FieldArgs, RunOptions, evaluate, print_field, report, track_sequence, write_summary,
+    FieldArgs, RunOptions, evaluate, print_field, print_masks, report, track_sequence,
+    write_summary,
 };
 
 /// Arguments of `sixdope demo`.
@@ -37,6 +39,10 @@ pub struct Args {
     /// Image width (the height is 3/4 of it).
     #[arg(long, default_value_t = 640)]
     pub width: usize,
+    /// Live use: give the tracker the first frame's mask only and propagate the others
+    /// (written to `OUT/masks/`, scored against the exact synthetic masks).
+    #[arg(long)]
+    pub first_mask_only: bool,
     /// Do not write `OUT/report.html`.
     #[arg(long)]
     pub no_report: bool,
@@ -92,7 +98,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let opts = RunOptions {
         indices: (0..cfg.frames).collect(),
         config: TrackerConfig::default(),
-        first_mask_only: false,
+        first_mask_only: args.first_mask_only,
         progress: !args.quiet,
         field: args.field.options(),
         rerun: None,
@@ -110,6 +116,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         s.mean_wall_ms
     );
     print_field(s.field.as_ref(), &out);
+    print_masks(s.masks.as_ref());
     let rep = evaluate(points, &run.gt, &run.poses)?;
     s.add_auc = Some(rep.add_auc);
     s.adds_auc = Some(rep.adds_auc);
