@@ -259,6 +259,62 @@ fn an_empty_or_missing_first_mask_and_a_bad_reference_give_clear_errors() {
     assert!(r.log[2]["mask_iou"].is_null());
 }
 
+/// Mean distance (metres) between the model points under the tracked pose of frame `i`
+/// (brought into the GT object frame by frame 0, as `sixdope eval` does) and under its GT pose.
+fn add_error(seq: &Path, out: &Path, st: &[String], i: usize) -> f64 {
+    let read = |d: &Path, s: &str| {
+        sixdope_io::pose::read_pose(&d.join(format!("{s}.txt")))
+            .unwrap()
+            .se3()
+            .to_owned()
+    };
+    let (gt, pred) = (seq.join("annotated_poses"), out.join("poses"));
+    let align = read(&pred, &st[0]).inverse() * read(&gt, &st[0]);
+    let p = read(&pred, &st[i]) * align;
+    let g = read(&gt, &st[i]);
+    let pts = sixdope_io::mesh::read_points_xyz(&seq.join("points.xyz")).unwrap();
+    pts.iter()
+        .map(|x| (p.transform_point(x) - g.transform_point(x)).norm())
+        .sum::<f64>()
+        / pts.len() as f64
+}
+
+/// Live use through a full occlusion (a hand hides the object in frames 20..40): the
+/// propagated masks find nothing on the hand, so the frames are lost rather than tracked onto
+/// the hand, and within 5 frames of the object's return the pose is back under 1 cm.
+/// Measured: frames 19-41 lost, 42 re-localized at 4.5 mm ADD.
+#[test]
+fn first_mask_only_survives_a_full_occlusion() {
+    let tmp = tempfile::tempdir().unwrap();
+    let seq = tmp.path().join("seq");
+    let cfg = SynthConfig {
+        model: "builtin:box".parse::<ModelSpec>().unwrap(),
+        frames: 60,
+        seed: 3,
+        width: 320,
+        height: 240,
+        full_occlusion: Some((20, 40)),
+        ..SynthConfig::default()
+    };
+    sixdope_synth::generate(&cfg, &seq, &mut |_, _| {}).unwrap();
+    let out = tmp.path().join("out");
+    let r = track(&seq, &out, &["--masks", "first"]);
+    assert!(r.ok, "{}\n{}", r.stdout, r.stderr);
+    let status = |i: usize| r.log[i]["status"].as_str().unwrap().to_string();
+    for i in 20..40 {
+        assert_eq!(status(i), "lost", "frame {i}: {}", r.log[i]);
+    }
+    let st = stems(&seq.join("rgb"));
+    let back = (40..45)
+        .find(|&i| status(i) != "lost" && add_error(&seq, &out, &st, i) < 0.01)
+        .unwrap_or_else(|| panic!("not back under 1 cm within 5 frames: {:?}", &r.log[40..45]));
+    for i in back..60 {
+        assert_ne!(status(i), "lost", "frame {i}: {}", r.log[i]);
+        assert!(add_error(&seq, &out, &st, i) < 0.01, "frame {i}");
+    }
+    assert!(out.join("masks").join(format!("{}.png", st[59])).is_file());
+}
+
 /// The headline live-use run (about a minute on an idle 2-core machine): mustard0 with only
 /// `masks_first_frame/`, without the object field. Measured: ADD-S 95.63, ADD 92.08, mean mask
 /// IoU 0.907 against `masks/` (lowest 0.868). Run with `--ignored`.
