@@ -336,9 +336,13 @@ fn forward_tile(
         let Some((xa, xb, ya, yb)) = clip(s, x0, y0, x1, y1) else {
             continue;
         };
+        let sp = spans(s, x0, y0, (xa, xb, ya, yb));
+        if sp.iter().all(|&(lo, hi)| lo > hi) {
+            // The box touches the tile but the footprint does not.
+            continue;
+        }
         let l = local(s, x0, y0);
         let jf = v(j as f32);
-        let sp = spans(s, x0, y0, (xa, xb, ya, yb));
         for (ry, &(xl, xh)) in sp.iter().enumerate().take(yb - y0 + 1).skip(ya - y0) {
             let (xl, xh) = (xl as usize, xh as usize);
             if xl > xh {
@@ -529,6 +533,10 @@ where
         let Some((xa, xb, ya, yb)) = clip(s, x0, y0, x1, y1) else {
             continue;
         };
+        let sp = spans(s, x0, y0, (xa, xb, ya, yb));
+        if sp.iter().all(|&(lo, hi)| lo > hi) {
+            continue;
+        }
         let l = local(s, x0, y0);
         let jf = v(j as f32);
         let mut a_color = [zero; 3];
@@ -540,7 +548,6 @@ where
         let mut a_b = [zero; 3];
         let mut a_c = [zero; 3];
         let mut touched = false;
-        let sp = spans(s, x0, y0, (xa, xb, ya, yb));
         for (ry, &(xl, xh)) in sp.iter().enumerate().take(yb - y0 + 1).skip(ya - y0) {
             let (xl, xh) = (xl as usize, xh as usize);
             if xl > xh {
