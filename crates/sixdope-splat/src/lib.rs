@@ -57,9 +57,9 @@
 //! summed, under a load average of 11-13 from other jobs): 20k object crop 110 ms (`f64`) and
 //! 83 ms (`f32`); 100k scene 990 ms and 610 ms. The `f32` kernels spend about 100 instructions
 //! per composited pair forward and 165 backward (callgrind, 20k scene), against about 30 and 150
-//! flops of arithmetic: the rest is lane waste (a row span of the object's 5-12 px splats fills
-//! about 40% of an 8-lane chunk), per-row and per-entry set-up, and loads and stores of the
-//! per-pixel state. The goals (10 ms and 150 ms wall on two cores) need about 4x (20k) and 2x
+//! flops of arithmetic: the rest is lane waste (the object's row spans average 4.7 px, so about
+//! 40% of an 8-lane chunk idles), per-row and per-entry set-up (row spans, tile-local
+//! constants), and loads and stores of the per-pixel state. The goals (10 ms and 150 ms wall on two cores) need about 4x (20k) and 2x
 //! (100k) more throughput than this; a GPU backend behind the same [`Backend`] trait is the way
 //! there.
 

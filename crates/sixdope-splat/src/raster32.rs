@@ -14,7 +14,8 @@
 //! # Lanes
 //! Each row of a splat's footprint in a tile is covered by chunks of eight pixels that start at
 //! the row span's first column (not at fixed columns), so the small splats of an object model
-//! (spans of 5-12 pixels) waste few lanes; the per-tile buffers have a row stride of 24 so a
+//! waste fewer lanes (the 20k-splat benchmark's row spans average 4.7 pixels, so even so about
+//! 40% of the lanes idle); the per-tile buffers have a row stride of 24 so a
 //! chunk may run past the tile's edge, where its lanes are masked. The row spans are those of
 //! the `f64` kernels, computed four rows at a time.
 //!
