@@ -606,8 +606,13 @@ fn write_tables(
     args: &Args,
 ) -> anyhow::Result<()> {
     let md = markdown(title, rows, args.ablation);
+    let config = if args.ablation {
+        String::new()
+    } else {
+        format!("Configuration: {}. ", Config::of_args(&args.field).label())
+    };
     let md = format!(
-        "{md}\nField mode: {mode}.{}\n",
+        "{md}\n{config}Field mode: {mode}.{}\n",
         match args.max_frames {
             Some(m) => format!(" At most {m} frames per sequence."),
             None => String::new(),
