@@ -383,7 +383,9 @@ pub struct RunOptions {
     pub indices: Vec<usize>,
     /// Tracker settings.
     pub config: TrackerConfig,
-    /// Feed the tracker only the first frame's mask.
+    /// Feed the tracker only the first frame's mask: later masks are propagated from its
+    /// keyframes ([`MaskOptions`], see [`track_sequence_with_masks`]), written to `OUT/masks/`
+    /// and scored against the frames' own masks where the sequence has them.
     pub first_mask_only: bool,
     /// Show a progress bar.
     pub progress: bool,
