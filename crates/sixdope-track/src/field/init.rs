@@ -20,8 +20,8 @@ pub(crate) fn erode(mask: &Image<bool>, r: usize) -> Image<bool> {
 }
 
 /// The crop of a keyframe: mask bounding box plus margin, clipped to the image, with the scale
-/// that brings its larger side to at most `max_crop`.
-pub(crate) fn crop_roi(mask: &Image<bool>, cfg: &FieldConfig) -> Option<Roi> {
+/// that brings its larger side to at most `max_crop` pixels.
+pub(crate) fn crop_roi(mask: &Image<bool>, max_crop: usize, cfg: &FieldConfig) -> Option<Roi> {
     let (x0, y0, x1, y1) = mask.bounding_box()?;
     let (w, h) = mask.size();
     let side = (x1 - x0).max(y1 - y0) as f64;
@@ -29,7 +29,7 @@ pub(crate) fn crop_roi(mask: &Image<bool>, cfg: &FieldConfig) -> Option<Roi> {
     let (ax, ay) = (x0.saturating_sub(m), y0.saturating_sub(m));
     let (bx, by) = ((x1 + m).min(w), (y1 + m).min(h));
     let (cw, ch) = (bx - ax, by - ay);
-    let scale = (cfg.max_crop as f64 / cw.max(ch) as f64).min(1.0);
+    let scale = (max_crop as f64 / cw.max(ch) as f64).min(1.0);
     Some(Roi {
         x0: ax,
         y0: ay,
@@ -81,11 +81,36 @@ pub(crate) fn prepare_keyframe(
             needed: cfg.min_valid_depth_pixels,
         });
     }
-    let roi = crop_roi(&kf.mask, cfg).ok_or(FieldError::NoValidDepth {
+    let roi = crop_roi(&kf.mask, cfg.max_crop, cfg).ok_or(FieldError::NoValidDepth {
         id,
         valid: 0,
         needed: cfg.min_valid_depth_pixels,
     })?;
+    let target = make_target(&kf, &roi);
+    let fine = if cfg.align_crop > cfg.max_crop {
+        crop_roi(&kf.mask, cfg.align_crop, cfg)
+            .filter(|r| r.scale > roi.scale)
+            .map(|r| (r, make_target(&kf, &r)))
+    } else {
+        None
+    };
+    Ok(Keyframe {
+        id,
+        camera: kf.camera,
+        roi,
+        t_cam_obj: kf.t_cam_obj,
+        mask_area: kf.mask.count(),
+        target,
+        fine,
+        input: kf,
+    })
+}
+
+/// The training target of `kf` at the resolution of `roi`: colour averaged over each rendered
+/// pixel's footprint, depth and mask sampled at its centre, normals from that depth (inside the
+/// eroded mask).
+pub(crate) fn make_target(kf: &KeyframeInput, roi: &Roi) -> Target {
+    let size = (kf.camera.width, kf.camera.height);
     let view = kf
         .camera
         .crop(roi.x0, roi.y0, roi.width, roi.height)
@@ -130,7 +155,7 @@ pub(crate) fn prepare_keyframe(
     });
     let normals = normal_map(&vertex_map(&depth32, &view), 0.01);
     let inner = erode(&mask, 1);
-    let target = Target {
+    Target {
         color,
         depth: depth32.map(|&d| d as f64),
         normal: Image::from_fn(
@@ -141,16 +166,7 @@ pub(crate) fn prepare_keyframe(
             },
         ),
         mask,
-    };
-    Ok(Keyframe {
-        id,
-        camera: kf.camera,
-        roi,
-        t_cam_obj: kf.t_cam_obj,
-        mask_area: kf.mask.count(),
-        target,
-        input: kf,
-    })
+    }
 }
 
 /// Object-frame coloured cloud with normals of one keyframe (eroded mask, strided).

@@ -11,6 +11,7 @@
 //! [`FieldWorker`] that owns it in its own thread, receives keyframes over a channel and sends
 //! refined poses back without ever blocking the tracker.
 
+pub mod align;
 mod init;
 pub mod loss;
 mod round;
@@ -73,6 +74,16 @@ pub struct FieldConfig {
     /// Largest side (pixels) of the object-centric crop that is rendered; the ROI (mask bounding
     /// box plus margin) is downscaled to fit.
     pub max_crop: usize,
+    /// Largest side (pixels) of the crop the Gauss-Newton pose alignment renders (finer than
+    /// `max_crop`: at the training resolution the downsampled observation and the render
+    /// disagree by a fraction of a pixel, which biases the pose).
+    pub align_crop: usize,
+    /// Gauss-Newton after the Adam registration of a new view (kept when it lowers the loss).
+    pub align_register: bool,
+    /// Joint steps between Gauss-Newton passes over the trained views' poses (0: none).
+    pub align_every: usize,
+    /// Settings of the Gauss-Newton pose alignment (registration and final refinement).
+    pub align: align::AlignConfig,
     /// Margin added around the mask bounding box, as a fraction of its larger side.
     pub crop_margin: f64,
     /// Voxel size (metres) of the initial point cloud (one splat per voxel).
@@ -85,13 +96,17 @@ pub struct FieldConfig {
     pub min_valid_depth_pixels: usize,
     /// Optimization steps (one keyframe view per step) of the joint splat + pose phase.
     pub iterations: usize,
+    /// Joint steps of the last round of a run ([`ObjectField::run_final_round`]) when the field
+    /// already has a round behind it.
+    pub final_iterations: usize,
     /// Pose-only steps per keyframe of the final refinement against the frozen field.
     pub refine_iterations: usize,
     /// Pose-only steps that register a newly selected view against the splats so far (on the
     /// pixels they cover) before the model grows from it.
     pub register_iterations: usize,
-    /// Splat-only steps over the registered views after each registration (the model settles
-    /// before the next view is registered against it).
+    /// Splat-only steps over the registered views after each registration in the first round,
+    /// while the model is built view by view (it settles before the next view is registered
+    /// against it).
     pub settle_iterations: usize,
     /// Splat learning rates (means in metres per step).
     pub lr: sixdope_splat::LearningRates,
@@ -140,15 +155,20 @@ impl Default for FieldConfig {
     fn default() -> Self {
         Self {
             max_crop: 96,
+            align_crop: 160,
+            align_every: 50,
+            align_register: true,
+            align: align::AlignConfig::default(),
             crop_margin: 0.1,
             init_voxel: 0.005,
             init_stride: 2,
             init_opacity: 0.8,
             min_valid_depth_pixels: 100,
             iterations: 150,
-            refine_iterations: 20,
+            final_iterations: 50,
+            refine_iterations: 8,
             register_iterations: 30,
-            settle_iterations: 0,
+            settle_iterations: 30,
             lr: sixdope_splat::LearningRates {
                 means: 1e-4,
                 quats: 2e-3,
@@ -206,6 +226,9 @@ pub(crate) struct Keyframe {
     /// Number of mask pixels in the full image (selection criterion).
     pub mask_area: usize,
     pub target: loss::Target,
+    /// A finer crop and its target for the Gauss-Newton pose alignment
+    /// ([`FieldConfig::align_crop`]), when finer than the training crop.
+    pub fine: Option<(Roi, loss::Target)>,
     /// Full-resolution input, kept for initialisation of new splats.
     pub input: KeyframeInput,
 }
@@ -248,6 +271,9 @@ pub struct ObjectField {
     pending: usize,
     #[cfg(test)]
     pub(crate) inject_nan_at: Option<usize>,
+    /// Ground-truth poses by keyframe index, for stage-wise error prints in tests.
+    #[cfg(test)]
+    pub(crate) debug_gt: Option<Vec<Se3>>,
 }
 
 impl ObjectField {
@@ -263,6 +289,8 @@ impl ObjectField {
             pending: 0,
             #[cfg(test)]
             inject_nan_at: None,
+            #[cfg(test)]
+            debug_gt: None,
         }
     }
 
@@ -338,7 +366,20 @@ impl ObjectField {
     /// or divergence the round is dropped: the previous splats and poses are kept and the error
     /// says why.
     pub fn run_round(&mut self) -> Result<RoundReport, FieldError> {
-        round::run_round(self)
+        round::run_round(self, self.config.iterations)
+    }
+
+    /// The last round of a run (on the keyframes that arrived since the previous one): as
+    /// [`Self::run_round`] with at most [`FieldConfig::final_iterations`] joint steps, so that
+    /// the end of a run does not wait for a full round; the Gauss-Newton refinement of every
+    /// keyframe's pose is unchanged.
+    pub fn run_final_round(&mut self) -> Result<RoundReport, FieldError> {
+        let iters = if self.rounds == 0 {
+            self.config.iterations
+        } else {
+            self.config.final_iterations.min(self.config.iterations)
+        };
+        round::run_round(self, iters)
     }
 
     /// Renders the field from `camera` at pose `t_cam_obj` (optionally only `roi`).
@@ -369,6 +410,75 @@ impl ObjectField {
         Ok(out)
     }
 
+    /// Depth and colour rendered from virtual viewpoints around the object for TSDF fusion:
+    /// one camera per icosahedron anchor (subdivision `level`) that lies within
+    /// `max_angle` (radians) of some keyframe's viewing direction (views of surface no keyframe
+    /// saw would see the splats' back sides), at the keyframes' median distance from the centre,
+    /// looking at the centre, with a square image whose pixels cover about `pixel_m` metres at
+    /// the centre's distance. Depth is 0 where the rendered opacity is below 0.5; colour is the
+    /// rendered colour normalised by the opacity.
+    pub fn virtual_depths(
+        &self,
+        level: usize,
+        max_angle: f64,
+        pixel_m: f64,
+    ) -> Result<Vec<RenderedKeyframe>, FieldError> {
+        let (c, r) = (self.centre, self.radius);
+        if self.keyframes.is_empty() || r <= 0.0 || pixel_m.is_nan() || pixel_m <= 0.0 {
+            return Ok(Vec::new());
+        }
+        let dirs: Vec<(sixdope_geom::Vec3, f64)> = self
+            .keyframes
+            .iter()
+            .filter_map(|k| {
+                let cam = k.t_cam_obj.inverse().translation;
+                let d = (cam - c).norm();
+                (d > r).then(|| ((cam - c) / d, d))
+            })
+            .collect();
+        let dist: Vec<f64> = dirs.iter().map(|d| d.1).collect();
+        let Some(d) = selection::median(&dist) else {
+            return Ok(Vec::new());
+        };
+        let f = d / pixel_m;
+        let size = ((2.6 * r * f / d).ceil() as usize).clamp(16, 1024);
+        let half = (size as f64 - 1.0) / 2.0;
+        let cam = PinholeCamera::new(f, f, half, half, size, size)
+            .map_err(|e| FieldError::NotReady(format!("virtual camera: {e}")))?;
+        let mut out = Vec::new();
+        for (i, a) in selection::icosahedron_anchors(level).iter().enumerate() {
+            if !dirs.iter().any(|(v, _)| v.dot(a) >= max_angle.cos()) {
+                continue;
+            }
+            let eye = c + a * d;
+            let z = -a;
+            let up = if z.z.abs() < 0.9 {
+                sixdope_geom::Vec3::z()
+            } else {
+                sixdope_geom::Vec3::x()
+            };
+            let x = z.cross(&up).normalize();
+            let y = z.cross(&x);
+            let r_obj_cam = sixdope_geom::Mat3::from_columns(&[x, y, z]);
+            let t_cam_obj = Se3::new(r_obj_cam, eye).inverse();
+            let rend = self.render(&cam, &t_cam_obj, None)?;
+            let rgb = Image::from_fn(size, size, |x, y| {
+                let a = rend.alpha[(x, y)].max(1e-6);
+                let col = rend.color[(x, y)];
+                let q = |v: f64| ((v / a) * 255.0).round().clamp(0.0, 255.0) as u8;
+                [q(col[0]), q(col[1]), q(col[2])]
+            });
+            out.push(RenderedKeyframe {
+                id: usize::MAX - i,
+                camera: cam,
+                t_cam_obj,
+                depth: expected_depth(&rend, 0.5),
+                rgb,
+            });
+        }
+        Ok(out)
+    }
+
     /// The splats in the layout of `sixdope_io::gaussian_ply` (object frame), for
     /// `OUT/gaussians.ply`.
     pub fn export_ply(&self) -> sixdope_io::gaussian_ply::GaussianPlyData {
@@ -376,10 +486,10 @@ impl ObjectField {
     }
 }
 
-/// A keyframe viewpoint with the field's rendered depth, for mesh fusion.
+/// A keyframe (or virtual) viewpoint with the field's rendered depth, for mesh fusion.
 #[derive(Debug, Clone)]
 pub struct RenderedKeyframe {
-    /// Keyframe id.
+    /// Keyframe id (virtual views: `usize::MAX - anchor index`).
     pub id: usize,
     /// Full-image intrinsics.
     pub camera: PinholeCamera,

@@ -10,6 +10,7 @@ use sixdope_geom::{Se3, Vec3};
 use sixdope_splat::density::{self, DensifyParams, GradStats};
 use sixdope_splat::{Adam, AdamConfig, Backend, CpuBackend, RenderCamera, SplatAdam, SplatModel};
 
+use super::align::{AlignConfig, align_pose};
 use super::init::{apply_delta, centre_radius, grow};
 use super::loss::{LossParts, LossWeights, view_loss};
 use super::selection::{icosahedron_anchors, mad_threshold, select_keyframes, view_direction};
@@ -137,8 +138,32 @@ fn diverged(e: sixdope_splat::SplatError) -> FieldError {
     FieldError::Diverged(e.to_string())
 }
 
+#[cfg(test)]
+fn debug_errors(field: &ObjectField, stage: &str, poses: &[Se3]) {
+    if let Some(gt) = &field.debug_gt {
+        let e: Vec<String> = poses
+            .iter()
+            .zip(gt)
+            .map(|(p, g)| {
+                let r = *p * g.inverse();
+                format!(
+                    "{:.1}/{:.2}",
+                    (p.translation - g.translation).norm() * 1e3,
+                    r.angle().to_degrees()
+                )
+            })
+            .collect();
+        eprintln!("STAGE {stage}: {}", e.join(" "));
+    }
+}
+#[cfg(not(test))]
+fn debug_errors(_: &ObjectField, _: &str, _: &[Se3]) {}
+
 /// The round itself (see [`ObjectField::run_round`]).
-pub(crate) fn run_round(field: &mut ObjectField) -> Result<RoundReport, FieldError> {
+pub(crate) fn run_round(
+    field: &mut ObjectField,
+    iterations: usize,
+) -> Result<RoundReport, FieldError> {
     let start = Instant::now();
     let cfg = field.config.clone();
     let n_kf = field.keyframes.len();
@@ -196,6 +221,9 @@ pub(crate) fn run_round(field: &mut ObjectField) -> Result<RoundReport, FieldErr
         covered_only: true,
         ..cfg.loss
     };
+    if first && !todo.is_empty() {
+        settle(&mut model, field, &known, &base, &cfg)?;
+    }
     let mut reg_losses: Vec<f64> = Vec::new();
     let mut rejected: Vec<usize> = Vec::new();
     while !todo.is_empty() {
@@ -213,7 +241,7 @@ pub(crate) fn run_round(field: &mut ObjectField) -> Result<RoundReport, FieldErr
         let v = todo.remove(j);
         let k = &field.keyframes[v];
         let loss = if v != 0 && cfg.register_iterations > 0 {
-            let (p, l) = refine_pose(
+            let (p, l) = refine_pose_adam(
                 &model,
                 k,
                 &base[v],
@@ -223,7 +251,23 @@ pub(crate) fn run_round(field: &mut ObjectField) -> Result<RoundReport, FieldErr
                 (cfg.pose_lr_translation, cfg.pose_lr_rotation),
             )?;
             base[v] = p;
-            l
+            if cfg.align_register && cfg.align.iterations > 0 {
+                // Gauss-Newton on the pixels the partial model covers (misses cost nothing).
+                let ac = AlignConfig {
+                    miss_cost: 0.0,
+                    ..cfg.align
+                };
+                let g = align_pose(&model, k, &base[v], &ac)?.0;
+                let lg = evaluate(&model, k, &g, &reg_wts, false)?.parts.total;
+                if lg <= l {
+                    base[v] = g;
+                    lg
+                } else {
+                    l
+                }
+            } else {
+                l
+            }
         } else {
             evaluate(&model, k, &base[v], &reg_wts, false)?.parts.total
         };
@@ -242,17 +286,10 @@ pub(crate) fn run_round(field: &mut ObjectField) -> Result<RoundReport, FieldErr
             model.extend(&add);
         }
         known.push(v);
-        // Let the splats settle on the registered views before the next one is registered
-        // against them.
-        if cfg.settle_iterations > 0 {
-            let mut opt = SplatAdam::new(model.len(), cfg.lr, AdamConfig::default());
-            for s in 0..cfg.settle_iterations {
-                let i = known[s % known.len()];
-                let ev = evaluate(&model, &field.keyframes[i], &base[i], &cfg.loss, true)?;
-                let g = ev.backward(&model)?;
-                opt.step(&mut model, &g.splats).map_err(diverged)?;
-            }
-            model.validate().map_err(diverged)?;
+        // While the model is built from the registered views (first round), let the splats
+        // settle on them before the next one is registered against them.
+        if first {
+            settle(&mut model, field, &known, &base, &cfg)?;
         }
     }
     let selected: Vec<usize> = selected
@@ -260,6 +297,7 @@ pub(crate) fn run_round(field: &mut ObjectField) -> Result<RoundReport, FieldErr
         .copied()
         .filter(|i| !rejected.contains(i))
         .collect();
+    debug_errors(field, "registered", &base);
     density::cap_count(&mut model, cfg.max_splats);
     let (centre, radius) =
         centre_radius(&model.means).ok_or_else(|| FieldError::NotReady("no splats".into()))?;
@@ -274,7 +312,7 @@ pub(crate) fn run_round(field: &mut ObjectField) -> Result<RoundReport, FieldErr
     let mut last_flagged = vec![false; n_kf];
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(cfg.seed ^ field.rounds as u64);
     let mut order: Vec<usize> = Vec::new();
-    let iters = cfg.iterations;
+    let iters = iterations;
     let (mut early, mut n_early, mut late, mut n_late) = (0.0, 0usize, 0.0, 0usize);
     let tenth = (iters / 10).max(1);
 
@@ -324,6 +362,24 @@ pub(crate) fn run_round(field: &mut ObjectField) -> Result<RoundReport, FieldErr
             )?;
         }
         density::cap_scales(&mut model, max_scale)?;
+        // Gauss-Newton pass: every trained view's pose against the current splats (the
+        // alternation converges where Adam's small pose steps stall).
+        if cfg.align_every > 0
+            && cfg.align.iterations > 0
+            && (it + 1) % cfg.align_every == 0
+            && it + 1 < iters
+            && frac >= POSE_WARMUP
+            && cfg.pose_lr_translation + cfg.pose_lr_rotation > 0.0
+        {
+            let cur: Vec<Se3> = (0..n_kf).map(|i| poses[i].pose(&base[i])).collect();
+            debug_errors(field, "before GN", &cur);
+            for &v in selected.iter().filter(|&&v| v != 0) {
+                let p = poses[v].pose(&base[v]);
+                let g = align_pose(&model, &field.keyframes[v], &p, &cfg.align)?.0;
+                base[v] = g;
+                poses[v] = PoseState::new(&g, &centre);
+            }
+        }
         if cfg.density_every > 0 && (it + 1) % cfg.density_every == 0 && it + 1 < iters {
             if frac < cfg.densify_until {
                 let o = density::densify(
@@ -377,7 +433,7 @@ pub(crate) fn run_round(field: &mut ObjectField) -> Result<RoundReport, FieldErr
             refined.push(if i == 0 { base[0] } else { start_pose });
             continue;
         }
-        let (best, best_loss) = refine_pose(
+        let (best, best_loss) = refine_pose_adam(
             &model,
             k,
             &start_pose,
@@ -386,18 +442,36 @@ pub(crate) fn run_round(field: &mut ObjectField) -> Result<RoundReport, FieldErr
             cfg.refine_iterations,
             (cfg.pose_lr_translation, cfg.pose_lr_rotation),
         )?;
-        final_loss[i] = best_loss;
-        refined.push(best);
+        if cfg.align.iterations > 0 {
+            let p = align_pose(&model, k, &best, &cfg.align)?.0;
+            final_loss[i] = evaluate(&model, k, &p, &refine_wts, false)?.parts.total;
+            refined.push(p);
+        } else {
+            final_loss[i] = best_loss;
+            refined.push(best);
+        }
     }
 
-    // Outliers after refinement and implausible jumps keep their old pose.
+    let cur: Vec<Se3> = (0..n_kf).map(|i| poses[i].pose(&base[i])).collect();
+    debug_errors(field, "joint end", &cur);
+    debug_errors(field, "refined", &refined);
+    // Outliers after refinement keep their old pose unless the refinement lowered their loss
+    // against the final field (a view with little texture or coverage has a high loss at any
+    // pose); views rejected at registration and implausible jumps keep their old pose.
     let thr = mad_threshold(&final_loss, cfg.mad_k, cfg.mad_floor);
     let mut flagged: Vec<usize> = Vec::new();
     for i in 0..n_kf {
         let id = field.keyframes[i].id;
-        let outlier = thr.is_some_and(|t| final_loss[i] > t);
-        let outlier = outlier || rejected.contains(&i);
+        let mut outlier = thr.is_some_and(|t| final_loss[i] > t);
         if outlier || (selected.contains(&i) && last_flagged[i]) {
+            flagged.push(id);
+        }
+        if outlier && i != 0 && !rejected.contains(&i) {
+            let at_orig = evaluate(&model, &field.keyframes[i], &orig[i], &refine_wts, false)?;
+            outlier = at_orig.parts.total <= final_loss[i];
+        }
+        let outlier = outlier || rejected.contains(&i);
+        if rejected.contains(&i) {
             flagged.push(id);
         }
         let rel = refined[i] * orig[i].inverse();
@@ -437,9 +511,32 @@ pub(crate) fn run_round(field: &mut ObjectField) -> Result<RoundReport, FieldErr
     Ok(report)
 }
 
+/// Splat-only steps ([`super::FieldConfig::settle_iterations`]) over the registered views
+/// `known` at poses `base`.
+fn settle(
+    model: &mut SplatModel,
+    field: &ObjectField,
+    known: &[usize],
+    base: &[Se3],
+    cfg: &super::FieldConfig,
+) -> Result<(), FieldError> {
+    if cfg.settle_iterations == 0 || known.is_empty() {
+        return Ok(());
+    }
+    let mut opt = SplatAdam::new(model.len(), cfg.lr, AdamConfig::default());
+    for s in 0..cfg.settle_iterations {
+        let i = known[s % known.len()];
+        let ev = evaluate(model, &field.keyframes[i], &base[i], &cfg.loss, true)?;
+        let g = ev.backward(model)?;
+        opt.step(model, &g.splats).map_err(diverged)?;
+    }
+    model.validate().map_err(diverged)?;
+    Ok(())
+}
+
 /// Pose-only Adam on keyframe `k` against frozen splats from `start` for `iters` steps
 /// (learning rates decaying tenfold); returns the pose of lowest loss and that loss.
-fn refine_pose(
+pub(crate) fn refine_pose_adam(
     model: &SplatModel,
     k: &Keyframe,
     start: &Se3,

@@ -157,6 +157,8 @@ fn one_round_reduces_keyframe_pose_error_three_fold() {
         }
         field.add_keyframe(kf).unwrap();
     }
+    // Per-stage errors in the output.
+    field.debug_gt = Some(poses.clone());
     let before = mean_error(&field.keyframe_poses(), &poses);
     let t0 = Instant::now();
     let report = field.run_round().unwrap();
@@ -189,8 +191,10 @@ fn one_round_reduces_keyframe_pose_error_three_fold() {
         before.0 / after.0 >= 3.0,
         "translation {before:?} -> {after:?}"
     );
-    // The issue asks for 3x on rotation too; this field reaches about 1.6x (see the report).
-    assert!(after.1 < 0.8 * before.1, "rotation {before:?} -> {after:?}");
+    assert!(
+        before.1 / after.1 >= 3.0,
+        "rotation {before:?} -> {after:?}"
+    );
 }
 
 /// A cheap configuration for the tests that only need a working round.
@@ -519,4 +523,120 @@ fn mustard0_one_round() {
         report.warnings
     );
     assert!(after.0 < before.0, "{before:?} -> {after:?}");
+}
+
+/// Gauss-Newton alignment against the ground-truth splats recovers perturbed poses (the
+/// optimizer's accuracy, independent of the field's quality), with all terms and depth alone.
+#[test]
+fn gauss_newton_alignment_against_gt_splats_recovers_the_pose() {
+    let gt = gt_box();
+    let poses = views();
+    let cfg = FieldConfig::default();
+    let base = cfg.align;
+    for (name, ac) in [
+        ("rgb-d + silhouette", base),
+        (
+            "depth only",
+            super::align::AlignConfig {
+                sigma_color: 0.0,
+                sigma_alpha: 0.0,
+                ..base
+            },
+        ),
+    ] {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(21);
+        let (mut before, mut after) = ((0.0, 0.0), (0.0, 0.0));
+        let t0 = Instant::now();
+        for (i, p) in poses.iter().enumerate() {
+            let k = super::init::prepare_keyframe(render_keyframe(&gt, i, p), &cfg).unwrap();
+            let start = perturb(p, 0.002, 1f64.to_radians(), &mut rng);
+            let (est, _) = super::align::align_pose(&gt, &k, &start, &ac).unwrap();
+            let (e0, e1) = (pose_error(&start, p), pose_error(&est, p));
+            before = (before.0 + e0.0 / 8.0, before.1 + e0.1 / 8.0);
+            after = (after.0 + e1.0 / 8.0, after.1 + e1.1 / 8.0);
+        }
+        eprintln!(
+            "{name} against the GT splats: {:.2} mm / {:.2} deg -> {:.3} mm / {:.3} deg in {:.2} s",
+            before.0 * 1e3,
+            before.1.to_degrees(),
+            after.0 * 1e3,
+            after.1.to_degrees(),
+            t0.elapsed().as_secs_f64()
+        );
+        assert!(
+            after.0 < 3e-4 && after.1 < 0.3f64.to_radians(),
+            "{name}: {after:?}"
+        );
+    }
+}
+
+enum Tol {
+    Relative(f64),
+    Cosine(f64),
+}
+
+/// The Gauss-Newton gradient `J^T W r` of the depth and colour terms against central
+/// differences of the summed robust cost.
+#[test]
+fn align_gradient_matches_finite_differences() {
+    let gt = gt_box();
+    let p = views()[3];
+    let cfg = FieldConfig::default();
+    let k = super::init::prepare_keyframe(render_keyframe(&gt, 3, &p), &cfg).unwrap();
+    let start = perturb(
+        &p,
+        0.002,
+        f64::to_radians(1.0),
+        &mut rand_chacha::ChaCha8Rng::seed_from_u64(2),
+    );
+    let base = super::align::AlignConfig {
+        miss_cost: 0.0,
+        ..Default::default()
+    };
+    for (name, ac, tol) in [
+        (
+            "depth",
+            super::align::AlignConfig {
+                sigma_color: 0.0,
+                sigma_alpha: 0.0,
+                ..base
+            },
+            Tol::Cosine(0.8),
+        ),
+        (
+            "color",
+            super::align::AlignConfig {
+                sigma_depth: 1e6,
+                sigma_alpha: 0.0,
+                ..base
+            },
+            Tol::Relative(0.15),
+        ),
+    ] {
+        let (g, _) = super::align::debug_gradient(&gt, &k, &start, &ac);
+        let mut num = [0.0; 6];
+        for i in 0..6 {
+            let eps = if i < 3 { 1e-4 } else { 3e-4 };
+            let mut xi = sixdope_geom::Vec6::zeros();
+            xi[i] = eps;
+            let cp = super::align::debug_gradient(&gt, &k, &(Se3::exp(&xi) * start), &ac).1;
+            let cm = super::align::debug_gradient(&gt, &k, &(Se3::exp(&-xi) * start), &ac).1;
+            num[i] = (cp - cm) / (2.0 * eps);
+        }
+        let num = sixdope_geom::Vec6::from_column_slice(&num);
+        let rel = (g - num).norm() / num.norm();
+        let cos = g.dot(&num) / (g.norm() * num.norm());
+        eprintln!(
+            "{name}: analytic {:?}\n       numeric {:?}\n       relative error {rel:.3}, cosine {cos:.3}",
+            g.as_slice(),
+            num.as_slice()
+        );
+        // Depth: point-to-plane is exact on planes only; at the box's edges and silhouette,
+        // pixels change partners or enter / leave the match, which the numeric derivative of
+        // the summed cost sees and Gauss-Newton does not: check the direction there.
+        match tol {
+            Tol::Relative(t) => assert!(rel < t, "{name}: relative error {rel}"),
+            Tol::Cosine(c) => assert!(cos > c, "{name}: cosine {cos}"),
+        }
+    }
 }

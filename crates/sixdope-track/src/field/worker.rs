@@ -200,8 +200,12 @@ fn worker_loop(
     let mut last_round = Instant::now();
     // After a dropped round, wait for N more keyframes (or T) before trying again.
     let mut threshold = wc.round_every_keyframes;
-    let run = |field: &mut ObjectField, events: &Sender<FieldEvent>| {
-        let r = field.run_round();
+    let run = |field: &mut ObjectField, events: &Sender<FieldEvent>, last: bool| {
+        let r = if last {
+            field.run_final_round()
+        } else {
+            field.run_round()
+        };
         match &r {
             Ok(report) => {
                 let model = Arc::new(field.model().clone());
@@ -243,13 +247,13 @@ fn worker_loop(
                 field.set_keyframe_pose(id, p);
             }
             Ok(Cmd::RunNow(reply)) => {
-                let r = run(&mut field, &events);
+                let r = run(&mut field, &events, false);
                 last_round = Instant::now();
                 let _ = reply.send(r.map_err(|e| e.to_string()));
             }
             Ok(Cmd::Finish { final_round }) => {
                 if final_round && field.pending_keyframes() > 0 {
-                    let _ = run(&mut field, &events);
+                    let _ = run(&mut field, &events, true);
                 }
                 return field;
             }
@@ -261,7 +265,7 @@ fn worker_loop(
         }
         let due = field.pending_keyframes() >= threshold || last_round.elapsed() >= wc.round_every;
         if due {
-            threshold = match run(&mut field, &events) {
+            threshold = match run(&mut field, &events, false) {
                 Ok(_) => wc.round_every_keyframes,
                 Err(_) => field.pending_keyframes() + wc.round_every_keyframes,
             };

@@ -250,7 +250,11 @@ fn fuse_mesh(field: &sixdope_track::field::ObjectField) -> anyhow::Result<sixdop
     let half = Vec3::repeat(radius * 1.2);
     let voxel = (radius / 64.0).clamp(0.0015, 0.004);
     let mut vol = sixdope_eval::TsdfVolume::new(centre - half, centre + half, voxel, 3.0 * voxel)?;
-    for kf in field.keyframe_depths()? {
+    // Keyframe viewpoints plus virtual ones between them (icosahedron anchors within 45 degrees
+    // of a keyframe's direction), which fill the gaps between keyframes.
+    let mut views = field.keyframe_depths()?;
+    views.extend(field.virtual_depths(0, 45f64.to_radians(), 0.7 * voxel)?);
+    for kf in views {
         let mask = kf.depth.map(|d| *d > 0.0);
         vol.integrate(
             &kf.depth,

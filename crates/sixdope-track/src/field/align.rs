@@ -1,0 +1,310 @@
+//! Gauss-Newton (Levenberg-Marquardt) alignment of one keyframe's pose against the frozen
+//! splats: dense RGB-D registration between the field's render at the current pose and the
+//! keyframe's observation, both at the crop resolution.
+//!
+//! Residuals, per observed pixel `p` (target mask with valid depth) where the render covers it
+//! (`alpha >= 0.5`), with `V` the rendered surface point and `n` the rendered unit normal (camera
+//! frame) and `X` the observed point back-projected from the target depth:
+//!
+//! - depth, point-to-plane: `r_d = n . (V - X) / sigma_d`, Jacobian `[n; V x n] / sigma_d`;
+//! - colour, per channel: `r_c = c(p) - C(p)` over `sigma_c`, with `c` the rendered colour
+//!   (normalised by alpha), `C` the observed one; moving the object by the left twist `xi`
+//!   moves the rendered image by `J_pi(V) (rho + phi x V)`, so the Jacobian is
+//!   `[-a; a x V] / sigma_c` with `a = J_pi(V)^T grad c(p)` (central differences on the render).
+//!
+//! Both are robustified by Huber weights (IRLS). Pixels of the observation the render misses
+//! cost a fixed `miss_cost` each (so that sliding off the model is not free); the step is taken
+//! when the mean cost drops, else the damping grows. The twist is `[rho; phi]` on the left of
+//! `T_cam_obj` (camera frame), the convention of the rest of the crate.
+
+use sixdope_geom::{Mat6, Se3, Vec3, Vec6};
+use sixdope_splat::{Backend, CpuBackend, RenderCamera, RenderOutput, Roi, SplatModel};
+
+use super::loss::Target;
+use super::{FieldError, Keyframe};
+
+/// Settings of the Gauss-Newton pose alignment.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AlignConfig {
+    /// Renders (cost evaluations) per keyframe at most.
+    pub iterations: usize,
+    /// Depth noise (metres) that scales the point-to-plane residual.
+    pub sigma_depth: f64,
+    /// Colour noise (`[0, 1]` units) that scales the photometric residual; 0 disables it.
+    pub sigma_color: f64,
+    /// Opacity noise that scales the silhouette residual `alpha - mask`; 0 disables it.
+    pub sigma_alpha: f64,
+    /// Huber threshold in units of sigma.
+    pub huber: f64,
+    /// Depth pairs farther apart than this (metres, along the ray) are not matched.
+    pub max_depth_gap: f64,
+    /// Cost (in squared sigmas) of an observed pixel the render does not cover.
+    pub miss_cost: f64,
+    /// Largest step per iteration: translation (metres) ...
+    pub max_step_translation: f64,
+    /// ... and rotation (radians).
+    pub max_step_rotation: f64,
+}
+
+impl Default for AlignConfig {
+    fn default() -> Self {
+        Self {
+            iterations: 8,
+            sigma_depth: 0.002,
+            sigma_color: 0.05,
+            sigma_alpha: 0.5,
+            huber: 1.5,
+            max_depth_gap: 0.02,
+            miss_cost: 0.0,
+            max_step_translation: 0.02,
+            max_step_rotation: 0.1,
+        }
+    }
+}
+
+/// The normal equations of one render: `H`, `g` (`= J^T W r`), the mean robust cost per observed
+/// pixel and the number of matched depth pixels.
+struct System {
+    h: Mat6,
+    g: Vec6,
+    cost: f64,
+    matched: usize,
+    n_obs: usize,
+}
+
+/// Huber cost `rho(r)` and IRLS weight of a residual in sigma units.
+fn huber(r: f64, k: f64) -> (f64, f64) {
+    let a = r.abs();
+    if a <= k {
+        (0.5 * r * r, 1.0)
+    } else {
+        (k * (a - 0.5 * k), k / a)
+    }
+}
+
+/// Jacobian of a rendered image value at a fixed pixel with respect to the left twist of the
+/// object pose, given the image gradient `(gx, gy)` (per pixel) there and the surface point `v`
+/// (camera frame) it shows: `[-a; a x v]` with `a = J_pi(v)^T (gx, gy)`.
+fn image_jacobian(gx: f64, gy: f64, v: &Vec3, view: &sixdope_geom::PinholeCamera) -> Vec6 {
+    let z = v.z;
+    let a = Vec3::new(
+        gx * view.fx / z,
+        gy * view.fy / z,
+        -(gx * view.fx * v.x + gy * view.fy * v.y) / (z * z),
+    );
+    let axv = a.cross(v);
+    Vec6::new(-a.x, -a.y, -a.z, axv.x, axv.y, axv.z)
+}
+
+/// Builds the normal equations for the render `out` of keyframe `k` from `cam`.
+fn build(out: &RenderOutput, t: &Target, cam: &RenderCamera, cfg: &AlignConfig) -> System {
+    let view = cam.view();
+    let (w, h) = t.mask.size();
+    let mut sys = System {
+        h: Mat6::zeros(),
+        g: Vec6::zeros(),
+        cost: 0.0,
+        matched: 0,
+        n_obs: 0,
+    };
+    let mut n_obs = 0usize;
+    let norm_color = |x: usize, y: usize| -> Option<[f64; 3]> {
+        let a = out.alpha[(x, y)];
+        (a >= 0.5).then(|| {
+            let c = out.color[(x, y)];
+            [c[0] / a, c[1] / a, c[2] / a]
+        })
+    };
+    let add = |j: &Vec6, r: f64, sys: &mut System| {
+        let (c, wgt) = huber(r, cfg.huber);
+        sys.cost += c;
+        sys.h += j * j.transpose() * wgt;
+        sys.g += j * (wgt * r);
+    };
+    for y in 0..h {
+        for x in 0..w {
+            let a = out.alpha[(x, y)];
+            // Silhouette: `alpha - M`, moved like the colour (alpha gradient), where the render
+            // has a surface point to move.
+            if cfg.sigma_alpha > 0.0 && x > 0 && y > 0 && x + 1 < w && y + 1 < h && a > 0.05 {
+                let gx = 0.5 * (out.alpha[(x + 1, y)] - out.alpha[(x - 1, y)]);
+                let gy = 0.5 * (out.alpha[(x, y + 1)] - out.alpha[(x, y - 1)]);
+                let dr = out.depth[(x, y)] / a;
+                if (gx != 0.0 || gy != 0.0) && dr.is_finite() && dr > 0.0 {
+                    let v = view.unproject(x as f64, y as f64, dr);
+                    let j = image_jacobian(gx, gy, &v, &view) / cfg.sigma_alpha;
+                    let m = if t.mask[(x, y)] { 1.0 } else { 0.0 };
+                    add(&j, (a - m) / cfg.sigma_alpha, &mut sys);
+                }
+            }
+            if !t.mask[(x, y)] {
+                if a >= 0.5 {
+                    // The render covers background: as costly as a missed object pixel.
+                    sys.cost += cfg.miss_cost;
+                }
+                continue;
+            }
+            let dt = t.depth[(x, y)];
+            if dt > 0.0 {
+                n_obs += 1;
+            }
+            if a < 0.5 {
+                if dt > 0.0 {
+                    sys.cost += cfg.miss_cost;
+                }
+                continue;
+            }
+            let dr = out.depth[(x, y)] / a;
+            if !(dr.is_finite() && dr > 0.0) {
+                continue;
+            }
+            let v = view.unproject(x as f64, y as f64, dr);
+            let nr = out.normal[(x, y)];
+            let n = Vec3::new(nr[0], nr[1], nr[2]);
+            let nn = n.norm();
+            if dt > 0.0 {
+                if (dr - dt).abs() > cfg.max_depth_gap || nn < 1e-6 {
+                    sys.cost += cfg.miss_cost;
+                } else {
+                    let n = n / nn;
+                    let xo = view.unproject(x as f64, y as f64, dt);
+                    let r = n.dot(&(v - xo)) / cfg.sigma_depth;
+                    let vn = v.cross(&n);
+                    let j = Vec6::new(n.x, n.y, n.z, vn.x, vn.y, vn.z) / cfg.sigma_depth;
+                    add(&j, r, &mut sys);
+                    sys.matched += 1;
+                }
+            }
+            if cfg.sigma_color <= 0.0 || x == 0 || y == 0 || x + 1 >= w || y + 1 >= h {
+                continue;
+            }
+            let (Some(c), Some(cl), Some(cr), Some(cu), Some(cd)) = (
+                norm_color(x, y),
+                norm_color(x - 1, y),
+                norm_color(x + 1, y),
+                norm_color(x, y - 1),
+                norm_color(x, y + 1),
+            ) else {
+                continue;
+            };
+            let obs = t.color[(x, y)];
+            for ch in 0..3 {
+                let gx = 0.5 * (cr[ch] - cl[ch]);
+                let gy = 0.5 * (cd[ch] - cu[ch]);
+                let j = image_jacobian(gx, gy, &v, &view) / cfg.sigma_color;
+                let r = (c[ch] - obs[ch]) / cfg.sigma_color;
+                // Three channels weigh as one depth pixel.
+                let (cst, wgt) = huber(r, cfg.huber);
+                sys.cost += cst / 3.0;
+                sys.h += j * j.transpose() * (wgt / 3.0);
+                sys.g += j * (wgt * r / 3.0);
+            }
+        }
+    }
+    sys.n_obs = n_obs.max(1);
+    sys.cost /= n_obs.max(1) as f64;
+    sys
+}
+
+fn render(
+    model: &SplatModel,
+    k: &Keyframe,
+    roi: Roi,
+    pose: &Se3,
+) -> Result<(RenderOutput, RenderCamera), FieldError> {
+    let cam = RenderCamera::new(k.camera, *pose)?.with_roi(roi)?;
+    Ok((CpuBackend.forward(model, &cam)?.output, cam))
+}
+
+/// Levenberg-Marquardt on the pose of keyframe `k` against the frozen `model` from `start`:
+/// returns the pose of lowest cost and that cost (mean robust cost per observed pixel, squared
+/// sigmas). Keyframes the model does not cover at all come back unchanged.
+pub(crate) fn align_pose(
+    model: &SplatModel,
+    k: &Keyframe,
+    start: &Se3,
+    cfg: &AlignConfig,
+) -> Result<(Se3, f64), FieldError> {
+    let (roi, t) = match &k.fine {
+        Some((r, t)) => (*r, t),
+        None => (k.roi, &k.target),
+    };
+    let (out, cam) = render(model, k, roi, start)?;
+    let mut sys = build(&out, t, &cam, cfg);
+    let mut pose = *start;
+    let mut lambda = 1e-4;
+    for _ in 1..cfg.iterations.max(1) {
+        if sys.matched < 6 {
+            break;
+        }
+        let mut a = sys.h;
+        for i in 0..6 {
+            a[(i, i)] += lambda * sys.h[(i, i)].max(1e-9);
+        }
+        let Some(chol) = a.cholesky() else {
+            lambda *= 10.0;
+            continue;
+        };
+        let mut xi = -chol.solve(&sys.g);
+        let (tn, rn) = (xi.fixed_rows::<3>(0).norm(), xi.fixed_rows::<3>(3).norm());
+        let s = (cfg.max_step_translation / tn.max(1e-12))
+            .min(cfg.max_step_rotation / rn.max(1e-12))
+            .min(1.0);
+        xi *= s;
+        if !xi.iter().all(|v| v.is_finite()) {
+            break;
+        }
+        let cand = Se3::exp(&xi) * pose;
+        let (o2, c2) = render(model, k, roi, &cand)?;
+        let s2 = build(&o2, t, &c2, cfg);
+        if s2.cost < sys.cost {
+            pose = cand;
+            sys = s2;
+            lambda = (lambda * 0.3).max(1e-7);
+            if xi.fixed_rows::<3>(0).norm() < 1e-6 && xi.fixed_rows::<3>(3).norm() < 1e-5 {
+                break;
+            }
+        } else {
+            lambda *= 10.0;
+            if lambda > 1e3 {
+                break;
+            }
+        }
+    }
+    Ok((pose, sys.cost))
+}
+
+/// Gradient `J^T W r` and cost (both summed over pixels) at `pose`, for tests.
+#[cfg(test)]
+pub(crate) fn debug_gradient(
+    model: &SplatModel,
+    k: &Keyframe,
+    pose: &Se3,
+    cfg: &AlignConfig,
+) -> (Vec6, f64) {
+    let (roi, t) = match &k.fine {
+        Some((r, t)) => (*r, t),
+        None => (k.roi, &k.target),
+    };
+    let (out, cam) = render(model, k, roi, pose).unwrap();
+    let s = build(&out, t, &cam, cfg);
+    (s.g, s.cost * s.n_obs as f64)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn huber_is_continuous_with_matching_weights() {
+        let k = 1.5;
+        let (a, wa) = huber(k - 1e-9, k);
+        let (b, wb) = huber(k + 1e-9, k);
+        assert!((a - b).abs() < 1e-8 && (wa - wb).abs() < 1e-6);
+        // The IRLS weight is rho'(r) / r.
+        for r in [0.3, 2.0, -4.0] {
+            let d = (huber(r + 1e-6, k).0 - huber(r - 1e-6, k).0) / 2e-6;
+            assert!((d / r - huber(r, k).1).abs() < 1e-6);
+        }
+    }
+}
