@@ -393,18 +393,32 @@ impl ObjectField {
     }
 
     /// Depth (metres, 0 where the rendered opacity is below 0.5) rendered at every keyframe's
-    /// full-image viewpoint, with the keyframe's intrinsics, pose `T_cam_obj` and observed RGB:
-    /// input for TSDF fusion of `mesh.ply`.
+    /// viewpoint over its crop (mask bounding box plus margin, full resolution), with the crop's
+    /// intrinsics, pose `T_cam_obj` and the observed RGB of the crop: input for TSDF fusion of
+    /// `mesh.ply`.
     pub fn keyframe_depths(&self) -> Result<Vec<RenderedKeyframe>, FieldError> {
         let mut out = Vec::with_capacity(self.keyframes.len());
         for k in &self.keyframes {
-            let r = self.render(&k.camera, &k.t_cam_obj, None)?;
+            let roi = Roi {
+                scale: 1.0,
+                ..k.roi
+            };
+            let r = self.render(&k.camera, &k.t_cam_obj, Some(roi))?;
+            let camera = k.camera.crop(roi.x0, roi.y0, roi.width, roi.height);
+            let (w, h) = r.alpha.size();
+            let rgb = Image::from_fn(w, h, |x, y| {
+                let (xx, yy) = (
+                    (roi.x0 + x).min(k.camera.width - 1),
+                    (roi.y0 + y).min(k.camera.height - 1),
+                );
+                k.input.rgb[(xx, yy)]
+            });
             out.push(RenderedKeyframe {
                 id: k.id,
-                camera: k.camera,
+                camera,
                 t_cam_obj: k.t_cam_obj,
                 depth: expected_depth(&r, 0.5),
-                rgb: k.input.rgb.clone(),
+                rgb,
             });
         }
         Ok(out)
@@ -491,13 +505,14 @@ impl ObjectField {
 pub struct RenderedKeyframe {
     /// Keyframe id (virtual views: `usize::MAX - anchor index`).
     pub id: usize,
-    /// Full-image intrinsics.
+    /// Intrinsics of the rendered image (a keyframe's crop, or a virtual camera).
     pub camera: PinholeCamera,
     /// Pose `T_cam_obj`.
     pub t_cam_obj: Se3,
     /// Rendered expected depth, metres (0 = no surface).
     pub depth: Image<f32>,
-    /// The keyframe's observed colour (for vertex colours).
+    /// The keyframe's observed colour over the same image (virtual views: the rendered
+    /// colour), for vertex colours.
     pub rgb: Image<[u8; 3]>,
 }
 

@@ -423,8 +423,15 @@ pub(crate) fn run_round(
     let mut final_loss = vec![0.0; n_kf];
     for (i, k) in field.keyframes.iter().enumerate() {
         let start_pose = poses[i].pose(&base[i]);
+        let gn = cfg.align.iterations > 0;
+        // Keyframes refined in an earlier round are near their optimum: Gauss-Newton alone.
+        let adam_iters = if gn && i < new_from {
+            0
+        } else {
+            cfg.refine_iterations
+        };
         if i == 0
-            || cfg.refine_iterations == 0
+            || (adam_iters == 0 && !gn)
             || cfg.pose_lr_translation + cfg.pose_lr_rotation <= 0.0
         {
             final_loss[i] = evaluate(&model, k, &start_pose, &refine_wts, false)?
@@ -433,16 +440,20 @@ pub(crate) fn run_round(
             refined.push(if i == 0 { base[0] } else { start_pose });
             continue;
         }
-        let (best, best_loss) = refine_pose_adam(
-            &model,
-            k,
-            &start_pose,
-            &refine_wts,
-            &centre,
-            cfg.refine_iterations,
-            (cfg.pose_lr_translation, cfg.pose_lr_rotation),
-        )?;
-        if cfg.align.iterations > 0 {
+        let (best, best_loss) = if adam_iters > 0 {
+            refine_pose_adam(
+                &model,
+                k,
+                &start_pose,
+                &refine_wts,
+                &centre,
+                adam_iters,
+                (cfg.pose_lr_translation, cfg.pose_lr_rotation),
+            )?
+        } else {
+            (start_pose, f64::NAN)
+        };
+        if gn {
             let p = align_pose(&model, k, &best, &cfg.align)?.0;
             final_loss[i] = evaluate(&model, k, &p, &refine_wts, false)?.parts.total;
             refined.push(p);

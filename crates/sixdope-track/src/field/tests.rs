@@ -234,14 +234,22 @@ fn rendered_depth_matches_gt_depth_with_gt_poses() {
     let depths = field.keyframe_depths().unwrap();
     let mut err = Vec::new();
     for (d, kf) in depths.iter().zip(&kfs) {
-        for (r, (g, m)) in d
-            .depth
-            .as_slice()
-            .iter()
-            .zip(kf.depth.as_slice().iter().zip(kf.mask.as_slice()))
-        {
-            if *m && *g > 0.0 && *r > 0.0 {
-                err.push((r - g).abs() as f64);
+        // The render covers the keyframe's crop: its offset in the full image.
+        let x0 = (kf.camera.cx - d.camera.cx).round() as usize;
+        let y0 = (kf.camera.cy - d.camera.cy).round() as usize;
+        let (w, h) = d.depth.size();
+        assert_eq!(d.rgb.size(), (w, h));
+        for y in 0..h {
+            for x in 0..w {
+                let (r, g, m) = (
+                    d.depth[(x, y)],
+                    kf.depth[(x0 + x, y0 + y)],
+                    kf.mask[(x0 + x, y0 + y)],
+                );
+                assert_eq!(d.rgb[(x, y)], kf.rgb[(x0 + x, y0 + y)]);
+                if m && g > 0.0 && r > 0.0 {
+                    err.push((r - g).abs() as f64);
+                }
             }
         }
     }
