@@ -99,6 +99,9 @@ pub struct FieldConfig {
     /// Joint steps of the last round of a run ([`ObjectField::run_final_round`]) when the field
     /// already has a round behind it.
     pub final_iterations: usize,
+    /// Time for refining the keyframes that were neither added nor trained on in this round
+    /// (they were refined in an earlier one); those left when it runs out keep their pose.
+    pub refine_budget: Duration,
     /// Pose-only steps per keyframe of the final refinement against the frozen field.
     pub refine_iterations: usize,
     /// Pose-only steps that register a newly selected view against the splats so far (on the
@@ -167,6 +170,7 @@ impl Default for FieldConfig {
             iterations: 150,
             final_iterations: 50,
             refine_iterations: 8,
+            refine_budget: Duration::from_secs(3),
             register_iterations: 30,
             settle_iterations: 30,
             lr: sixdope_splat::LearningRates {

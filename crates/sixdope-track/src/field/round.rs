@@ -419,10 +419,22 @@ pub(crate) fn run_round(
         distortion: 0.0,
         ..cfg.loss
     };
-    let mut refined: Vec<Se3> = Vec::with_capacity(n_kf);
-    let mut final_loss = vec![0.0; n_kf];
-    for (i, k) in field.keyframes.iter().enumerate() {
+    // The new and the trained keyframes first; the others (refined in an earlier round) only
+    // while the refinement budget lasts, else they keep their pose.
+    let mut refined: Vec<Se3> = (0..n_kf).map(|i| poses[i].pose(&base[i])).collect();
+    refined[0] = base[0];
+    let mut final_loss = vec![f64::NAN; n_kf];
+    let mut order: Vec<usize> = (0..n_kf)
+        .filter(|&i| i >= new_from || selected.contains(&i))
+        .collect();
+    order.extend((0..n_kf).filter(|&i| i < new_from && !selected.contains(&i)));
+    let refine_start = Instant::now();
+    for i in order {
+        let k = &field.keyframes[i];
         let start_pose = poses[i].pose(&base[i]);
+        if i < new_from && !selected.contains(&i) && refine_start.elapsed() > cfg.refine_budget {
+            continue;
+        }
         let gn = cfg.align.iterations > 0;
         // Keyframes refined in an earlier round are near their optimum: Gauss-Newton alone.
         let adam_iters = if gn && i < new_from {
@@ -437,7 +449,7 @@ pub(crate) fn run_round(
             final_loss[i] = evaluate(&model, k, &start_pose, &refine_wts, false)?
                 .parts
                 .total;
-            refined.push(if i == 0 { base[0] } else { start_pose });
+            refined[i] = if i == 0 { base[0] } else { start_pose };
             continue;
         }
         let (best, best_loss) = if adam_iters > 0 {
@@ -456,10 +468,10 @@ pub(crate) fn run_round(
         if gn {
             let p = align_pose(&model, k, &best, &cfg.align)?.0;
             final_loss[i] = evaluate(&model, k, &p, &refine_wts, false)?.parts.total;
-            refined.push(p);
+            refined[i] = p;
         } else {
             final_loss[i] = best_loss;
-            refined.push(best);
+            refined[i] = best;
         }
     }
 
