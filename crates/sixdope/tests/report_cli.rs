@@ -120,6 +120,9 @@ fn decode_base64(s: &str) -> Vec<u8> {
 fn no_field_report_notes_the_missing_model() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("demo");
+    // A model left by an earlier run into the same folder is not this run's.
+    std::fs::create_dir_all(&out).unwrap();
+    std::fs::write(out.join("mesh.ply"), "stale").unwrap();
     let o = Command::new(exe())
         .args([
             "demo",

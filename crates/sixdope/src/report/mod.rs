@@ -375,7 +375,10 @@ pub fn write_report(inputs: &ReportInputs<'_>) -> anyhow::Result<PathBuf> {
         html_escape(&kfs.join(", "))
     );
 
-    model_views(&mut h, out);
+    // `"field": null` in summary.json: this run had no field, so model files in the folder are
+    // an earlier run's.
+    let field_ran = !summary.get("field").is_some_and(|f| f.is_null());
+    model_views(&mut h, out, field_ran);
 
     h.push_str("</body></html>\n");
     let path = out.join("report.html");
@@ -388,8 +391,16 @@ const VIEW_SIZE: usize = 200;
 
 /// The "Object model" section: `gaussians.ply` and `mesh.ply` from six views, both framed on the
 /// splats' bounds (the mesh's when there are no splats), or a note saying why a render is absent.
-fn model_views(h: &mut String, out: &Path) {
+fn model_views(h: &mut String, out: &Path, field_ran: bool) {
     h.push_str("<h2>Object model</h2>");
+    if !field_ran {
+        h.push_str(
+            "<p class=\"note\" id=\"no-model\">No object model: the object field did not run \
+             (tracker only, e.g. <code>--no-field</code>); model files left in the folder by an \
+             earlier run are not shown.</p>",
+        );
+        return;
+    }
     let splats_path = out.join("gaussians.ply");
     let mesh_path = out.join("mesh.ply");
     let splats = splats_path.is_file().then(|| {
