@@ -70,6 +70,17 @@ pub struct FeatureEdge {
     pub j: usize,
     /// `(point in camera i, point in camera j)` pairs, metres.
     pub pairs: Vec<(Vec3, Vec3)>,
+    /// Weight of each pair, multiplying [`GraphConfig::weight_feature`] (empty = all 1; the
+    /// tracker down-weights keypoints seen obliquely, see
+    /// [`crate::ransac::frontal_weight`]).
+    pub weights: Vec<f64>,
+}
+
+impl FeatureEdge {
+    /// Weight of pair `k` (1 when no weights are given).
+    pub fn weight(&self, k: usize) -> f64 {
+        self.weights.get(k).copied().unwrap_or(1.0)
+    }
 }
 
 /// Optimizer settings.
@@ -93,6 +104,9 @@ pub struct GraphConfig {
     pub dense_max_normal_angle: f64,
     /// Distance under which a dense sample counts as supported (for [`GraphReport`]), metres.
     pub support_dist: f64,
+    /// Compute [`GraphReport::support`] (off for graphs whose nodes carry no dense data, such
+    /// as the tracker's global keyframe graph; the support is then all zeros).
+    pub support: bool,
 }
 
 impl Default for GraphConfig {
@@ -107,6 +121,7 @@ impl Default for GraphConfig {
             dense_gate_end: 0.01,
             dense_max_normal_angle: 50f64.to_radians(),
             support_dist: 0.01,
+            support: true,
         }
     }
 }
@@ -203,6 +218,34 @@ fn support_count(nodes: &[GraphNode], i: usize, j: usize, dist: f64, cos_gate: f
         .collect()
 }
 
+/// A Gaussian prior on one node's pose: cost `0.5 (info_trans |rho|^2 + info_rot |phi|^2)` with
+/// `[rho; phi] = log(X X0^-1)` (left increment from `pose`). The tracker puts a weak one on a
+/// frame matched by few features, so that directions dense geometry cannot see (rotation about
+/// an axis of symmetry) stay at the predicted pose instead of wandering.
+#[derive(Debug, Clone, Copy)]
+pub struct PosePrior {
+    /// Node index.
+    pub node: usize,
+    /// Prior mean `X0` (`T_obj_cam`).
+    pub pose: Se3,
+    /// Information of the translation part, 1/m^2.
+    pub info_trans: f64,
+    /// Information of the rotation part, 1/rad^2.
+    pub info_rot: f64,
+}
+
+impl PosePrior {
+    fn residual(&self, x: &Se3) -> Vec6 {
+        (*x * self.pose.inverse()).log()
+    }
+
+    fn cost(&self, x: &Se3) -> f64 {
+        let r = self.residual(x);
+        0.5 * (self.info_trans * r.fixed_rows::<3>(0).norm_squared()
+            + self.info_rot * r.fixed_rows::<3>(3).norm_squared())
+    }
+}
+
 /// Optimizes the non-fixed node poses in place. `dense_pairs` lists `(i, j)` node pairs whose
 /// depth is aligned (both directions are used). When no node is fixed, node 0 is held fixed to
 /// remove the gauge freedom.
@@ -211,6 +254,18 @@ pub fn optimize(
     features: &[FeatureEdge],
     dense_pairs: &[(usize, usize)],
     cfg: &GraphConfig,
+) -> GraphReport {
+    optimize_with_prior(nodes, features, dense_pairs, cfg, None)
+}
+
+/// [`optimize`] with an optional [`PosePrior`] on one node. The prior's Jacobian is taken as the
+/// identity (exact at the prior mean; the prior is meant to be weak).
+pub fn optimize_with_prior(
+    nodes: &mut [GraphNode],
+    features: &[FeatureEdge],
+    dense_pairs: &[(usize, usize)],
+    cfg: &GraphConfig,
+    prior: Option<PosePrior>,
 ) -> GraphReport {
     let n = nodes.len();
     let mut report = GraphReport {
@@ -259,16 +314,21 @@ pub fn optimize(
         let cost = |nodes: &[GraphNode]| -> f64 {
             let mut c = 0.0;
             for e in features {
-                for (pi, pj) in &e.pairs {
+                for (k, (pi, pj)) in e.pairs.iter().enumerate() {
                     let r =
                         nodes[e.i].pose.transform_point(pi) - nodes[e.j].pose.transform_point(pj);
-                    c += cfg.weight_feature * huber_cost(r.norm(), cfg.huber_feature);
+                    c += cfg.weight_feature * e.weight(k) * huber_cost(r.norm(), cfg.huber_feature);
                 }
             }
             for t in &terms {
                 let (r, _, _) =
                     point_to_plane_residual(&nodes[t.i].pose, &nodes[t.j].pose, &t.v, &t.n, &t.q);
                 c += cfg.weight_dense * huber_cost(r, cfg.huber_dense);
+            }
+            if let Some(p) = &prior
+                && p.node < nodes.len()
+            {
+                c += p.cost(&nodes[p.node].pose);
             }
             c
         };
@@ -317,9 +377,10 @@ pub fn optimize(
             if bi.is_none() && bj.is_none() {
                 continue;
             }
-            for (pi, pj) in &e.pairs {
+            for (k, (pi, pj)) in e.pairs.iter().enumerate() {
                 let (r, ji, jj) = feature_residual(&nodes[e.i].pose, &nodes[e.j].pose, pi, pj);
-                let w = cfg.weight_feature * huber_weight(r.norm(), cfg.huber_feature);
+                let w =
+                    cfg.weight_feature * e.weight(k) * huber_weight(r.norm(), cfg.huber_feature);
                 let ji = DMatrix::from_column_slice(3, 6, ji.as_slice());
                 let jj = DMatrix::from_column_slice(3, 6, jj.as_slice());
                 let r = DVector::from_column_slice(r.as_slice());
@@ -339,6 +400,16 @@ pub fn optimize(
             let ji = DMatrix::from_row_slice(1, 6, ji.as_slice());
             let jj = DMatrix::from_row_slice(1, 6, jj.as_slice());
             add(bi, bj, &ji, &jj, &DVector::from_element(1, r), w);
+        }
+        if let Some(p) = &prior
+            && let Some(Some(b)) = free.get(p.node)
+        {
+            let r = p.residual(&nodes[p.node].pose);
+            for k in 0..6 {
+                let w = if k < 3 { p.info_trans } else { p.info_rot };
+                h[(6 * b + k, 6 * b + k)] += w;
+                g[6 * b + k] += w * r[k];
+            }
         }
         // Levenberg-Marquardt step with a few retries.
         let saved: Vec<Se3> = nodes.iter().map(|x| x.pose).collect();
@@ -383,6 +454,9 @@ pub fn optimize(
     }
     // Support of every node by the others, at the final poses.
     for j in 0..n {
+        if !cfg.support {
+            break;
+        }
         let len = nodes[j].obs.samples.len();
         if len == 0 {
             continue;
@@ -436,6 +510,54 @@ mod tests {
             let (rm, _, _) = feature_residual(&xi, &(Se3::exp(&-d) * xj), &pi, &pj);
             let num = (rp - rm) / (2.0 * h);
             assert!((num - jj.column(k)).norm() < 1e-7, "j col {k}");
+        }
+    }
+
+    #[test]
+    fn a_pose_prior_alone_moves_the_node_to_its_mean_and_weighted_features_count() {
+        let (x0, _) = poses();
+        let o = render_observation(&camera_looking_at_origin(Vec3::new(0.0, 0.0, -0.5)), 0);
+        let mean = Se3::exp(&Vec6::new(0.01, -0.02, 0.005, 0.05, -0.03, 0.02)) * x0;
+        let mut nodes = vec![GraphNode {
+            pose: x0,
+            fixed: false,
+            obs: &o,
+        }];
+        // A single free node with no residuals is held as the gauge: give it a fixed partner.
+        nodes.push(GraphNode {
+            pose: x0,
+            fixed: true,
+            obs: &o,
+        });
+        let cfg = GraphConfig {
+            iterations: 10,
+            support: false,
+            ..Default::default()
+        };
+        let prior = PosePrior {
+            node: 0,
+            pose: mean,
+            info_trans: 100.0,
+            info_rot: 1.0,
+        };
+        let rep = optimize_with_prior(&mut nodes, &[], &[], &cfg, Some(prior));
+        assert!((nodes[0].pose * mean.inverse()).log().norm() < 1e-6);
+        assert!(rep.cost_after < rep.cost_before);
+        assert_eq!(rep.support, vec![0.0, 0.0], "support off");
+        // Features pull against the prior; a zero weight removes a feature's pull.
+        let p = Vec3::new(0.02, 0.01, 0.5);
+        let target = x0.transform_point(&p) + Vec3::new(0.01, 0.0, 0.0);
+        let edge = |w: f64| FeatureEdge {
+            i: 0,
+            j: 1,
+            pairs: vec![(p, x0.inverse().transform_point(&target))],
+            weights: vec![w],
+        };
+        for (w, moved) in [(0.0, false), (1.0, true)] {
+            nodes[0].pose = x0;
+            optimize_with_prior(&mut nodes, &[edge(w)], &[], &cfg, Some(prior));
+            let off = (nodes[0].pose * mean.inverse()).log().norm();
+            assert_eq!(off > 1e-4, moved, "weight {w}: {off}");
         }
     }
 
@@ -580,6 +702,7 @@ mod tests {
                     )
                 })
                 .collect(),
+            weights: Vec::new(),
         };
         nodes[1].pose = wrong;
         optimize(&mut nodes, &[edge], &[], &cfg);

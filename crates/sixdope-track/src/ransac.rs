@@ -63,6 +63,11 @@ pub struct RansacConfig {
     pub min_sample_spread: f64,
     /// Seed of the sampler, so that runs are reproducible.
     pub seed: u64,
+    /// The final refit weights each inlier by [`frontal_weight`] of its two ends with this power
+    /// (0 = unweighted). On curved surfaces a keypoint seen obliquely is localized towards the
+    /// less foreshortened side, so its lifted 3D point lags the true motion (a can spinning about
+    /// its axis is tracked ~10% too slowly); frontal keypoints are nearly unbiased.
+    pub frontal_power: f64,
 }
 
 impl Default for RansacConfig {
@@ -74,6 +79,7 @@ impl Default for RansacConfig {
             min_inliers: 8,
             min_sample_spread: 0.005,
             seed: 0x5eed,
+            frontal_power: 2.0,
         }
     }
 }
@@ -135,10 +141,40 @@ fn inliers_of(t: &Se3, corr: &[Correspondence], cfg: &RansacConfig) -> (Vec<usiz
     (idx, cost)
 }
 
-fn refit(corr: &[Correspondence], idx: &[usize]) -> Option<Se3> {
+/// How frontally the camera at the origin sees a surface point `p` with unit normal `n` (both
+/// in that camera's frame): `max(0, -n . p / |p|)^power`, in `(0, 1]` (at least 1e-3, so a match
+/// seen edge-on still counts a little). A zero normal (unknown) gets [`UNKNOWN_NORMAL_WEIGHT`];
+/// `power <= 0` gives 1.
+pub fn frontal_weight(p: &Vec3, n: &Vec3, power: f64) -> f64 {
+    if power <= 0.0 {
+        return 1.0;
+    }
+    let len = p.norm();
+    if n.norm_squared() < 0.5 || len <= 0.0 || !len.is_finite() {
+        return UNKNOWN_NORMAL_WEIGHT;
+    }
+    let c = (-n.dot(p) / len).clamp(0.0, 1.0);
+    c.powf(power).max(1e-3)
+}
+
+/// Weight [`frontal_weight`] gives a point whose normal is unknown.
+pub const UNKNOWN_NORMAL_WEIGHT: f64 = 0.5;
+
+fn refit(corr: &[Correspondence], idx: &[usize], power: f64) -> Option<Se3> {
     let src: Vec<Vec3> = idx.iter().map(|&i| corr[i].src).collect();
     let dst: Vec<Vec3> = idx.iter().map(|&i| corr[i].dst).collect();
-    kabsch(&src, &dst, None)
+    if power <= 0.0 {
+        return kabsch(&src, &dst, None);
+    }
+    let w: Vec<f64> = idx
+        .iter()
+        .map(|&i| {
+            let c = &corr[i];
+            frontal_weight(&c.src, &c.src_normal, power)
+                * frontal_weight(&c.dst, &c.dst_normal, power)
+        })
+        .collect();
+    kabsch(&src, &dst, Some(&w))
 }
 
 /// Robustly estimates `T_dst_src` from correspondences containing outliers: 3-point samples,
@@ -194,7 +230,7 @@ pub fn ransac_rigid(corr: &[Correspondence], cfg: &RansacConfig) -> Option<Ransa
     let (mut t, _, _) = best?;
     let (mut idx, _) = inliers_of(&t, corr, cfg);
     for _ in 0..4 {
-        let Some(t2) = refit(corr, &idx) else {
+        let Some(t2) = refit(corr, &idx, cfg.frontal_power) else {
             break;
         };
         let (idx2, _) = inliers_of(&t2, corr, cfg);
@@ -240,6 +276,69 @@ mod tests {
                 )
             })
             .collect()
+    }
+
+    #[test]
+    fn frontal_weight_is_the_powered_cosine_to_the_camera() {
+        let p = Vec3::new(0.0, 0.0, 0.5);
+        // Facing the camera.
+        assert!((frontal_weight(&p, &Vec3::new(0.0, 0.0, -1.0), 2.0) - 1.0).abs() < 1e-12);
+        // 60 degrees off the ray: cos = 0.5, squared.
+        let n = Vec3::new(60f64.to_radians().sin(), 0.0, -60f64.to_radians().cos());
+        assert!((frontal_weight(&p, &n, 2.0) - 0.25).abs() < 1e-12);
+        assert!((frontal_weight(&p, &n, 4.0) - 0.0625).abs() < 1e-12);
+        // Facing away: the floor, not zero.
+        assert!((frontal_weight(&p, &Vec3::new(0.0, 0.0, 1.0), 2.0) - 1e-3).abs() < 1e-12);
+        // Unknown normal, and weighting off.
+        assert_eq!(
+            frontal_weight(&p, &Vec3::zeros(), 2.0),
+            UNKNOWN_NORMAL_WEIGHT
+        );
+        assert_eq!(frontal_weight(&p, &n, 0.0), 1.0);
+    }
+
+    #[test]
+    fn frontal_refit_discounts_oblique_inliers() {
+        // Frontal points move exactly; oblique ones (normals 70 degrees off their rays) lag by
+        // a few millimetres, as keypoints seen obliquely on a curved surface do.
+        let t = Se3::exp(&Vec6::new(0.01, 0.0, 0.0, 0.0, 0.05, 0.0));
+        let src = random_points(60, 4);
+        let corr: Vec<Correspondence> = src
+            .iter()
+            .enumerate()
+            .map(|(i, s)| {
+                let oblique = i % 2 == 0;
+                let ray = s.normalize();
+                let side = ray.cross(&Vec3::y()).normalize();
+                let a = if oblique { 70f64 } else { 0.0 }.to_radians();
+                let n = -ray * a.cos() + side * a.sin();
+                let mut d = t.transform_point(s);
+                if oblique {
+                    d -= (d - s) * 0.3;
+                }
+                Correspondence {
+                    src: *s,
+                    dst: d,
+                    src_normal: n,
+                    dst_normal: t.rotation * n,
+                }
+            })
+            .collect();
+        let err = |power: f64| {
+            let cfg = RansacConfig {
+                frontal_power: power,
+                inlier_dist: 0.02,
+                ..Default::default()
+            };
+            let res = ransac_rigid(&corr, &cfg).expect("solvable");
+            assert_eq!(res.inliers.len(), 60);
+            (res.transform * t.inverse()).log().norm()
+        };
+        let (plain, weighted) = (err(0.0), err(2.0));
+        assert!(
+            weighted < 0.3 * plain,
+            "weighted {weighted} vs plain {plain}"
+        );
     }
 
     #[test]

@@ -17,8 +17,10 @@ use crate::TrackError;
 use crate::features::{FeatureConfig, FeatureExtractor, match_features, match_guided};
 use crate::keyframes::{Keyframe, KeyframeConfig, KeyframePool};
 use crate::observation::{DenseConfig, Observation};
-use crate::posegraph::{FeatureEdge, GraphConfig, GraphNode, optimize};
-use crate::ransac::{Correspondence, RansacConfig, ransac_rigid};
+use crate::posegraph::{
+    FeatureEdge, GraphConfig, GraphNode, PosePrior, optimize, optimize_with_prior,
+};
+use crate::ransac::{Correspondence, RansacConfig, frontal_weight, ransac_rigid};
 
 /// All tracker settings.
 #[derive(Debug, Clone, Copy)]
@@ -72,6 +74,50 @@ pub struct TrackerConfig {
     /// keyframes tried and, within this many lost frames, seeds a dense-only re-localization
     /// (which must then reach `keyframe_min_support`). 0 turns the prediction off.
     pub lost_predict_frames: usize,
+    /// Feature residuals in the pose graph are weighted by the product of the two ends'
+    /// [`crate::ransac::frontal_weight`] with this power (0 = unweighted): keypoints seen
+    /// obliquely on curved surfaces lag the true motion.
+    pub feature_frontal_power: f64,
+    /// Keep the keyframe poses globally consistent: keyframe-keyframe feature matches (from the
+    /// graph a keyframe was created in, and loop closures found when a frame matches two
+    /// keyframes that are not yet linked) form a graph over all keyframes that is re-optimized
+    /// (features only, the first and field-refined keyframes fixed) whenever it gains an edge.
+    /// A chain of keyframes drifts about an axis of shape symmetry; closing the loop spreads
+    /// that drift out.
+    pub global_keyframes: bool,
+    /// Fewest feature inliers of a frame with each of two keyframes for that pair to be tried
+    /// as a loop closure, and fewest inliers of the keyframes' own match for the edge to count.
+    pub loop_min_inliers: usize,
+    /// Iterations of the global keyframe optimization.
+    pub global_iterations: usize,
+    /// Without a feature estimate from the previous frame or a keyframe, start the dense
+    /// alignment from the constant-velocity prediction instead of the previous pose: dense
+    /// geometry cannot see a spin about an axis of symmetry, so this keeps the spin going.
+    pub predict_without_features: bool,
+    /// A frame with fewer feature inliers than this in its graph gets a weak prior towards its
+    /// initial (feature or constant-velocity) pose, scaled by the missing share of inliers
+    /// (squared; see [`crate::posegraph::PosePrior`]); 0 turns it off.
+    pub prior_below_inliers: usize,
+    /// Prior information at zero inliers: rotation (1/rad^2) and translation (1/m^2).
+    pub prior_info_rot: f64,
+    /// See `prior_info_rot`.
+    pub prior_info_trans: f64,
+    /// The constant-velocity model is updated only by frames with at least this many feature
+    /// inliers (dense-only frames may have turned about an axis of symmetry).
+    pub velocity_min_inliers: usize,
+    /// A frame without feature estimate is aligned from the prediction and from the previous
+    /// pose; the latter wins when its support is higher by more than this.
+    pub alt_support_margin: f64,
+    /// A new keyframe must be matched by at least this many features with each of at least
+    /// `keyframe_min_agreeing` keyframes of its graph (not only the previous frame): a pose that
+    /// no keyframe supports directly may be off, and keyframes pass their error on.
+    pub keyframe_min_edge_inliers: usize,
+    /// See `keyframe_min_edge_inliers` (capped by the pool's size).
+    pub keyframe_min_agreeing: usize,
+    /// ... and the frames before it must have been tracked with at least `keyframe_min_inliers`
+    /// inliers this many times in a row (after an occlusion or a texture-poor stretch the pose
+    /// may still be settling).
+    pub keyframe_settle: usize,
 }
 
 impl Default for TrackerConfig {
@@ -95,7 +141,20 @@ impl Default for TrackerConfig {
             prev_in_graph: true,
             guided_radius: 25.0,
             reloc_dense_only: false,
-            lost_predict_frames: 12,
+            lost_predict_frames: 40,
+            feature_frontal_power: 2.0,
+            global_keyframes: false,
+            loop_min_inliers: 15,
+            global_iterations: 4,
+            predict_without_features: true,
+            prior_below_inliers: 20,
+            prior_info_rot: 0.5,
+            prior_info_trans: 50.0,
+            velocity_min_inliers: 10,
+            alt_support_margin: 0.05,
+            keyframe_min_edge_inliers: 8,
+            keyframe_min_agreeing: 1,
+            keyframe_settle: 3,
         }
     }
 }
@@ -166,8 +225,15 @@ pub struct TrackResult {
     pub reason: Option<String>,
 }
 
-/// Feature matches between two keyframes: `(id_a, id_b, (point in a, point in b) pairs)`.
-type KeyframeEdge = (usize, usize, Vec<(Vec3, Vec3)>);
+/// Feature matches between two keyframes: `(id_a, id_b, (point in a, point in b) pairs, weights)`.
+type KeyframeEdge = (usize, usize, Vec<(Vec3, Vec3)>, Vec<f64>);
+
+/// A frame's feature matches with one keyframe: `(keyframe, (point in frame, point in keyframe)
+/// pairs, weights)` (the keyframe as a pool position or an id, as the user says).
+type FrameKeyframeEdge = (usize, Vec<(Vec3, Vec3)>, Vec<f64>);
+
+/// RANSAC's answer on feature matches: `T_b_a`, the inlier point pairs and their weights.
+type RansacPairs = (Se3, Vec<(Vec3, Vec3)>, Vec<f64>);
 
 /// The online tracker.
 pub struct Tracker {
@@ -185,6 +251,27 @@ pub struct Tracker {
     lost_frames: usize,
     /// Keyframe-keyframe feature matches found when keyframes were added: `(id_a, id_b, pairs)`.
     kf_edges: Vec<KeyframeEdge>,
+    /// Keyframe id pairs `(a, b)`, `a < b`, whose direct match was tried as a loop closure.
+    loop_tried: std::collections::HashSet<(usize, usize)>,
+    /// `true` once a loop-closure edge was found (new keyframes then re-run the global
+    /// optimization too).
+    has_loop: bool,
+    /// Frames kept in the global keyframe graph for the loop closures they made.
+    bridges: Vec<Bridge>,
+    /// Frames tracked in a row with at least `keyframe_min_inliers` inliers.
+    good_run: usize,
+}
+
+/// A tracked frame kept (pose and feature matches only) in the global keyframe graph because it
+/// matched two keyframes that no edge linked.
+struct Bridge {
+    /// Frame index (for debugging output).
+    #[allow(dead_code)]
+    id: usize,
+    /// `T_obj_cam`, moved by the global optimization.
+    pose: Se3,
+    /// `(keyframe id, (point in this frame, point in the keyframe) pairs, weights)`.
+    edges: Vec<FrameKeyframeEdge>,
 }
 
 impl Tracker {
@@ -200,6 +287,10 @@ impl Tracker {
             velocity: None,
             lost_frames: 0,
             kf_edges: Vec::new(),
+            loop_tried: std::collections::HashSet::new(),
+            has_loop: false,
+            bridges: Vec::new(),
+            good_run: 0,
         }
     }
 
@@ -253,6 +344,7 @@ impl Tracker {
 
     fn lost(&mut self, t0: Instant, reason: String) -> TrackResult {
         self.lost_frames += 1;
+        self.good_run = 0;
         self.lost = true;
         self.prev = None;
         TrackResult {
@@ -321,12 +413,18 @@ impl Tracker {
         let mut init: Option<(Se3, usize, Option<FeatureEdge>)> = None;
         if let Some((pobs, ppose)) = &self.prev {
             let m = match_features(&obs.features, &pobs.features, self.cfg.match_ratio);
-            if let Some((t, pairs)) = self.ransac_pairs(&obs, pobs, &m, self.cfg.ransac.min_inliers)
+            if let Some((t, pairs, weights)) =
+                self.ransac_pairs(&obs, pobs, &m, self.cfg.ransac.min_inliers)
             {
                 init = Some((
                     *ppose * t,
                     pairs.len(),
-                    Some(FeatureEdge { i: 0, j: 1, pairs }),
+                    Some(FeatureEdge {
+                        i: 0,
+                        j: 1,
+                        pairs,
+                        weights,
+                    }),
                 ));
             }
         }
@@ -350,7 +448,7 @@ impl Tracker {
             for k in cands {
                 let kf = &self.pool.keyframes[k];
                 let m = match_features(&obs.features, &kf.obs.features, self.cfg.match_ratio);
-                if let Some((t, pairs)) = self.ransac_pairs(&obs, &kf.obs, &m, min_inl)
+                if let Some((t, pairs, _)) = self.ransac_pairs(&obs, &kf.obs, &m, min_inl)
                     && best.as_ref().is_none_or(|b| pairs.len() > b.1)
                 {
                     best = Some((kf.pose * t, pairs.len()));
@@ -364,10 +462,18 @@ impl Tracker {
         // (texture-poor frames); after a loss, from the last good pose, and then the result must
         // be better supported to count.
         let mut min_support = self.cfg.min_support;
+        // A second start for the graph (the previous pose) when the first is a prediction.
+        let mut alt_init: Option<Se3> = None;
         let (init_pose, _, prev_edge) = match init {
             Some(x) => x,
             None => match (&self.prev, was_lost, self.last_good) {
-                (Some((_, p)), false, _) => (*p, 0, None),
+                (Some((_, p)), false, _) => match self.velocity {
+                    Some(v) if self.cfg.predict_without_features => {
+                        alt_init = Some(*p);
+                        (v * *p, 0, None)
+                    }
+                    _ => (*p, 0, None),
+                },
                 (_, true, Some(p)) if self.cfg.reloc_dense_only => {
                     min_support = self.cfg.keyframe_min_support;
                     (pose_pred.unwrap_or(p), 0, None)
@@ -443,20 +549,23 @@ impl Tracker {
                 self.cfg.match_ratio,
             );
             let gate2 = self.cfg.feature_gate * self.cfg.feature_gate;
-            let pairs: Vec<(Vec3, Vec3)> = m
-                .iter()
-                .map(|&(a, b)| (obs.features.points[a], kf.obs.features.points[b]))
-                .filter(|(a, b)| {
-                    (init_pose.transform_point(a) - kf.pose.transform_point(b)).norm_squared()
+            let kept: Vec<(usize, usize)> = m
+                .into_iter()
+                .filter(|&(a, b)| {
+                    (init_pose.transform_point(&obs.features.points[a])
+                        - kf.pose.transform_point(&kf.obs.features.points[b]))
+                    .norm_squared()
                         <= gate2
                 })
                 .collect();
-            if pairs.len() >= 3 {
-                inliers += pairs.len();
+            if kept.len() >= 3 {
+                inliers += kept.len();
+                let (pairs, weights) = self.weighted_pairs(&obs, &kf.obs, &kept);
                 edges.push(FeatureEdge {
                     i: 0,
                     j: node,
                     pairs,
+                    weights,
                 });
             }
         }
@@ -464,12 +573,13 @@ impl Tracker {
             for &(na, ka) in &kf_nodes {
                 for &(nb, kb) in &kf_nodes {
                     let (ida, idb) = (self.pool.keyframes[ka].id, self.pool.keyframes[kb].id);
-                    for (a, b, pairs) in &self.kf_edges {
+                    for (a, b, pairs, weights) in &self.kf_edges {
                         if *a == ida && *b == idb {
                             edges.push(FeatureEdge {
                                 i: na,
                                 j: nb,
                                 pairs: pairs.clone(),
+                                weights: weights.clone(),
                             });
                         }
                     }
@@ -485,7 +595,33 @@ impl Tracker {
             }
         }
         let t_opt = Instant::now();
-        let report = optimize(&mut nodes, &edges, &pairs, &self.cfg.graph);
+        let prior = (inliers < self.cfg.prior_below_inliers).then(|| {
+            let f = (1.0 - inliers as f64 / self.cfg.prior_below_inliers as f64).powi(2);
+            PosePrior {
+                node: 0,
+                pose: init_pose,
+                info_trans: f * self.cfg.prior_info_trans,
+                info_rot: f * self.cfg.prior_info_rot,
+            }
+        });
+        let mut report = optimize_with_prior(&mut nodes, &edges, &pairs, &self.cfg.graph, prior);
+        if let Some(alt) = alt_init {
+            // The constant-velocity prediction may be wrong (the motion changed while features
+            // were missing, e.g. under an occluder): also try from the previous pose, and keep
+            // that when the depth clearly supports it better.
+            let s0 = report.support.first().copied().unwrap_or(0.0);
+            {
+                let first = nodes[0].pose;
+                nodes[0].pose = alt;
+                let prior = prior.map(|p| PosePrior { pose: alt, ..p });
+                let rep2 = optimize_with_prior(&mut nodes, &edges, &pairs, &self.cfg.graph, prior);
+                if rep2.support.first().copied().unwrap_or(0.0) > s0 + self.cfg.alt_support_margin {
+                    report = rep2;
+                } else {
+                    nodes[0].pose = first;
+                }
+            }
+        }
         let ms_opt = t_opt.elapsed().as_secs_f64() * 1e3;
         let t_graph = Instant::now();
         let pose = nodes[0].pose;
@@ -512,7 +648,17 @@ impl Tracker {
             TrackStatus::Ok
         };
         let mut keyframe = false;
+        let agreeing = edges
+            .iter()
+            .filter(|e| {
+                e.i == 0
+                    && kf_nodes.iter().any(|(n, _)| *n == e.j)
+                    && e.pairs.len() >= self.cfg.keyframe_min_edge_inliers
+            })
+            .count();
         if support >= self.cfg.keyframe_min_support
+            && agreeing >= self.pool.len().min(self.cfg.keyframe_min_agreeing)
+            && self.good_run >= self.cfg.keyframe_settle
             && inliers >= self.cfg.keyframe_min_inliers
             && status == TrackStatus::Ok
             && self
@@ -520,11 +666,12 @@ impl Tracker {
                 .qualifies(&pose, obs.valid_points, &self.cfg.keyframes)
         {
             keyframe = true;
-            if self.cfg.optimize_keyframes {
+            if self.cfg.optimize_keyframes || self.cfg.global_keyframes {
                 for e in &edges {
                     if let Some(&(_, k)) = kf_nodes.iter().find(|(n, _)| *n == e.j) {
                         let idb = self.pool.keyframes[k].id;
-                        self.kf_edges.push((obs.index, idb, e.pairs.clone()));
+                        self.kf_edges
+                            .push((obs.index, idb, e.pairs.clone(), e.weights.clone()));
                     }
                 }
             }
@@ -535,11 +682,62 @@ impl Tracker {
                 fixed: false,
             });
         }
+        self.good_run = if inliers >= self.cfg.keyframe_min_inliers && status == TrackStatus::Ok {
+            self.good_run + 1
+        } else {
+            0
+        };
+        let mut pose = pose;
+        if self.cfg.global_keyframes && status == TrackStatus::Ok {
+            // Keyframes this frame matched well: candidates for a loop closure between them.
+            let mut strong: Vec<(usize, usize)> = edges
+                .iter()
+                .filter(|e| e.i == 0 && e.pairs.len() >= self.cfg.loop_min_inliers)
+                .filter_map(|e| {
+                    kf_nodes
+                        .iter()
+                        .find(|(n, _)| *n == e.j)
+                        .map(|&(_, k)| (k, e.pairs.len()))
+                })
+                .collect();
+            strong.sort_by_key(|&(_, n)| std::cmp::Reverse(n));
+            let anchor = strong.first().map(|&(k, _)| k);
+            let frame_edges: Vec<FrameKeyframeEdge> = if keyframe {
+                Vec::new()
+            } else {
+                edges
+                    .iter()
+                    .filter(|e| e.i == 0)
+                    .filter_map(|e| {
+                        let &(_, k) = kf_nodes.iter().find(|(n, _)| *n == e.j)?;
+                        Some((k, e.pairs.clone(), e.weights.clone()))
+                    })
+                    .collect()
+            };
+            let linked = !keyframe && self.try_bridge(obs.index, &pose, &strong, frame_edges);
+            if linked || (keyframe && self.has_loop) {
+                let before = anchor.map(|k| self.pool.keyframes[k].pose);
+                self.optimize_keyframes_global();
+                // Move this frame with the keyframe it matched best.
+                if let (Some(k), Some(b)) = (anchor, before) {
+                    pose = self.pool.keyframes[k].pose * b.inverse() * pose;
+                    if keyframe
+                        && let Some(last) = self.pool.keyframes.last()
+                        && last.id == obs.index
+                    {
+                        pose = last.pose;
+                    }
+                }
+            }
+        }
         let nfeat = obs.features.len();
         let keyframes_used = sel.iter().map(|&k| self.pool.keyframes[k].id).collect();
         self.velocity = match (self.last_good, was_lost) {
-            (Some(last), false) => Some(pose * last.inverse()),
-            _ => None,
+            (Some(last), false) if inliers >= self.cfg.velocity_min_inliers => {
+                Some(pose * last.inverse())
+            }
+            // Dense-only frames and re-localizations keep the last feature-backed velocity.
+            _ => self.velocity,
         };
         self.lost_frames = 0;
         self.prev = Some((obs, pose));
@@ -591,14 +789,159 @@ impl Tracker {
         }
     }
 
-    /// RANSAC on matches `(index in a, index in b)`: `T_b_a` and the inlier point pairs.
+    /// Keeps this frame as a bridge in the global keyframe graph when it matched (with at least
+    /// `loop_min_inliers` each) two keyframes that have no feature edge between them: a loop
+    /// closure. `strong` lists `(keyframe position, inliers)`; `frame_edges` are the frame's
+    /// `(keyframe position, pairs, weights)`. Returns `true` when a bridge was added.
+    fn try_bridge(
+        &mut self,
+        id: usize,
+        pose: &Se3,
+        strong: &[(usize, usize)],
+        frame_edges: Vec<FrameKeyframeEdge>,
+    ) -> bool {
+        if self.bridges.len() >= self.cfg.keyframes.max_keyframes {
+            return false;
+        }
+        let mut new_pairs = Vec::new();
+        for (x, &(ka, _)) in strong.iter().enumerate() {
+            for &(kb, _) in &strong[x + 1..] {
+                let (ida, idb) = (self.pool.keyframes[ka].id, self.pool.keyframes[kb].id);
+                let key = (ida.min(idb), ida.max(idb));
+                if self.loop_tried.contains(&key)
+                    || self
+                        .kf_edges
+                        .iter()
+                        .any(|(a, b, _, _)| (*a, *b) == key || (*b, *a) == key)
+                {
+                    continue;
+                }
+                new_pairs.push(key);
+            }
+        }
+        if new_pairs.is_empty() {
+            return false;
+        }
+        self.loop_tried.extend(new_pairs);
+        let edges = frame_edges
+            .into_iter()
+            .filter(|(_, p, _)| p.len() >= 6)
+            .map(|(k, p, w)| (self.pool.keyframes[k].id, p, w))
+            .collect();
+        self.bridges.push(Bridge {
+            id,
+            pose: *pose,
+            edges,
+        });
+        self.has_loop = true;
+        true
+    }
+
+    /// Re-optimizes all keyframe poses on the keyframe-keyframe feature edges (fixed keyframes
+    /// stay put).
+    fn optimize_keyframes_global(&mut self) {
+        let kfs = &self.pool.keyframes;
+        if kfs.len() < 3 {
+            return;
+        }
+        let mut nodes: Vec<GraphNode> = kfs
+            .iter()
+            .map(|k| GraphNode {
+                pose: k.pose,
+                fixed: k.fixed,
+                obs: &k.obs,
+            })
+            .collect();
+        let nk = nodes.len();
+        // Bridge frames keep no observation: with no dense pairs and no support computed the
+        // optimizer never reads a node's `obs`, so they borrow the first keyframe's.
+        for b in &self.bridges {
+            nodes.push(GraphNode {
+                pose: b.pose,
+                fixed: false,
+                obs: &kfs[0].obs,
+            });
+        }
+        let mut edges: Vec<FeatureEdge> = self
+            .kf_edges
+            .iter()
+            .filter(|(_, _, pairs, _)| pairs.len() >= 6)
+            .filter_map(|(a, b, pairs, weights)| {
+                Some(FeatureEdge {
+                    i: self.pool.position(*a)?,
+                    j: self.pool.position(*b)?,
+                    pairs: pairs.clone(),
+                    weights: weights.clone(),
+                })
+            })
+            .collect();
+        for (x, b) in self.bridges.iter().enumerate() {
+            for (kid, pairs, weights) in &b.edges {
+                if let Some(j) = self.pool.position(*kid) {
+                    edges.push(FeatureEdge {
+                        i: nk + x,
+                        j,
+                        pairs: pairs.clone(),
+                        weights: weights.clone(),
+                    });
+                }
+            }
+        }
+        let cfg = GraphConfig {
+            iterations: self.cfg.global_iterations,
+            support: false,
+            ..self.cfg.graph
+        };
+        optimize(&mut nodes, &edges, &[], &cfg);
+        let poses: Vec<Se3> = nodes.iter().map(|n| n.pose).collect();
+        for (k, p) in self.pool.keyframes.iter_mut().zip(&poses) {
+            if !k.fixed && p.is_finite() {
+                k.pose = *p;
+            }
+        }
+        for (b, p) in self.bridges.iter_mut().zip(&poses[nk..]) {
+            if p.is_finite() {
+                b.pose = *p;
+            }
+        }
+    }
+
+    /// Point pairs of matches `(index in a, index in b)` and their pose-graph weights (product
+    /// of the two ends' frontal weights).
+    fn weighted_pairs(
+        &self,
+        a: &Observation,
+        b: &Observation,
+        matches: &[(usize, usize)],
+    ) -> (Vec<(Vec3, Vec3)>, Vec<f64>) {
+        let pw = self.cfg.feature_frontal_power;
+        let (fa, fb) = (&a.features, &b.features);
+        let (pairs, mut weights): (Vec<(Vec3, Vec3)>, Vec<f64>) = matches
+            .iter()
+            .map(|&(i, j)| {
+                let w = frontal_weight(&fa.points[i], &fa.normals[i], pw)
+                    * frontal_weight(&fb.points[j], &fb.normals[j], pw);
+                ((fa.points[i], fb.points[j]), w)
+            })
+            .unzip();
+        // Relative weights (mean 1): the edge as a whole keeps its pull against the dense terms
+        // even when every keypoint is seen obliquely.
+        let mean = weights.iter().sum::<f64>() / weights.len().max(1) as f64;
+        if mean > 0.0 {
+            weights.iter_mut().for_each(|w| *w /= mean);
+        }
+        (pairs, weights)
+    }
+
+    /// RANSAC on matches `(index in a, index in b)`: `T_b_a`, the inlier point pairs and their
+    /// weights.
     fn ransac_pairs(
         &self,
         a: &Observation,
         b: &Observation,
         matches: &[(usize, usize)],
         min_inliers: usize,
-    ) -> Option<(Se3, Vec<(Vec3, Vec3)>)> {
+    ) -> Option<RansacPairs> {
         if matches.len() < min_inliers.max(3) {
             return None;
         }
@@ -617,12 +960,9 @@ impl Tracker {
             ..self.cfg.ransac
         };
         let res = ransac_rigid(&corr, &cfg)?;
-        let pairs = res
-            .inliers
-            .iter()
-            .map(|&k| (corr[k].src, corr[k].dst))
-            .collect();
-        Some((res.transform, pairs))
+        let inl: Vec<(usize, usize)> = res.inliers.iter().map(|&k| matches[k]).collect();
+        let (pairs, weights) = self.weighted_pairs(a, b, &inl);
+        Some((res.transform, pairs, weights))
     }
 }
 
