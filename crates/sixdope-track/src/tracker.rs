@@ -83,7 +83,9 @@ pub struct TrackerConfig {
     /// keyframes that are not yet linked) form a graph over all keyframes that is re-optimized
     /// (features only, the first and field-refined keyframes fixed) whenever it gains an edge.
     /// A chain of keyframes drifts about an axis of shape symmetry; closing the loop spreads
-    /// that drift out.
+    /// that drift out. Off by default: on the textured 005 can sequences it lowered ADD
+    /// (spin, seed 1: 89.0 -> 75.1), the bridges' few-inlier matches being less reliable than
+    /// the keyframes they re-pose.
     pub global_keyframes: bool,
     /// Fewest feature inliers of a frame with each of two keyframes for that pair to be tried
     /// as a loop closure, and fewest inliers of the keyframes' own match for the edge to count.
