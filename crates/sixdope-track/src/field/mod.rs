@@ -102,6 +102,10 @@ pub struct FieldConfig {
     /// Time for refining the keyframes that were neither added nor trained on in this round
     /// (they were refined in an earlier one); those left when it runs out keep their pose.
     pub refine_budget: Duration,
+    /// Wall-clock budget of the last round of a run ([`ObjectField::run_final_round`]): when it
+    /// runs out, views not yet registered stay out of the round, the joint phase stops, and the
+    /// keyframes not yet refined keep the pose they have (the end of a run never waits long).
+    pub final_budget: Duration,
     /// Pose-only steps per keyframe of the final refinement against the frozen field.
     pub refine_iterations: usize,
     /// Pose-only steps that register a newly selected view against the splats so far (on the
@@ -171,6 +175,7 @@ impl Default for FieldConfig {
             final_iterations: 50,
             refine_iterations: 8,
             refine_budget: Duration::from_secs(3),
+            final_budget: Duration::from_secs(10),
             register_iterations: 30,
             settle_iterations: 30,
             lr: sixdope_splat::LearningRates {
@@ -370,20 +375,21 @@ impl ObjectField {
     /// or divergence the round is dropped: the previous splats and poses are kept and the error
     /// says why.
     pub fn run_round(&mut self) -> Result<RoundReport, FieldError> {
-        round::run_round(self, self.config.iterations)
+        round::run_round(self, self.config.iterations, None)
     }
 
     /// The last round of a run (on the keyframes that arrived since the previous one): as
     /// [`Self::run_round`] with at most [`FieldConfig::final_iterations`] joint steps, so that
-    /// the end of a run does not wait for a full round; the Gauss-Newton refinement of every
-    /// keyframe's pose is unchanged.
+    /// the end of a run does not wait for a full round, and within
+    /// [`FieldConfig::final_budget`] of wall-clock time.
     pub fn run_final_round(&mut self) -> Result<RoundReport, FieldError> {
+        let deadline = std::time::Instant::now() + self.config.final_budget;
         let iters = if self.rounds == 0 {
             self.config.iterations
         } else {
             self.config.final_iterations.min(self.config.iterations)
         };
-        round::run_round(self, iters)
+        round::run_round(self, iters, Some(deadline))
     }
 
     /// Renders the field from `camera` at pose `t_cam_obj` (optionally only `roi`).

@@ -159,12 +159,15 @@ fn debug_errors(field: &ObjectField, stage: &str, poses: &[Se3]) {
 #[cfg(not(test))]
 fn debug_errors(_: &ObjectField, _: &str, _: &[Se3]) {}
 
-/// The round itself (see [`ObjectField::run_round`]).
+/// The round itself (see [`ObjectField::run_round`]). With a `deadline`, registration, the joint
+/// phase and the pose refinement each stop when it has passed (what is left keeps its pose).
 pub(crate) fn run_round(
     field: &mut ObjectField,
     iterations: usize,
+    deadline: Option<Instant>,
 ) -> Result<RoundReport, FieldError> {
     let start = Instant::now();
+    let late_now = || deadline.is_some_and(|d| Instant::now() >= d);
     let cfg = field.config.clone();
     let n_kf = field.keyframes.len();
     if n_kf == 0 {
@@ -226,7 +229,17 @@ pub(crate) fn run_round(
     }
     let mut reg_losses: Vec<f64> = Vec::new();
     let mut rejected: Vec<usize> = Vec::new();
+    let mut unregistered: Vec<usize> = Vec::new();
     while !todo.is_empty() {
+        if late_now() {
+            // Out of time: the views not registered yet stay out of this round.
+            report.warnings.push(format!(
+                "{} views not registered: round out of time",
+                todo.len()
+            ));
+            unregistered.append(&mut todo);
+            break;
+        }
         let (j, _) = todo
             .iter()
             .enumerate()
@@ -295,7 +308,7 @@ pub(crate) fn run_round(
     let selected: Vec<usize> = selected
         .iter()
         .copied()
-        .filter(|i| !rejected.contains(i))
+        .filter(|i| !rejected.contains(i) && !unregistered.contains(i))
         .collect();
     debug_errors(field, "registered", &base);
     density::cap_count(&mut model, cfg.max_splats);
@@ -316,7 +329,14 @@ pub(crate) fn run_round(
     let (mut early, mut n_early, mut late, mut n_late) = (0.0, 0usize, 0.0, 0usize);
     let tenth = (iters / 10).max(1);
 
+    let mut losses_run: Vec<f64> = Vec::with_capacity(iters);
     for it in 0..iters {
+        if it > 0 && late_now() {
+            report.warnings.push(format!(
+                "joint phase stopped after {it} of {iters} steps: out of time"
+            ));
+            break;
+        }
         if order.is_empty() {
             order = selected.clone();
             order.shuffle(&mut rng);
@@ -332,14 +352,7 @@ pub(crate) fn run_round(
         let ev = evaluate(&model, k, &pose, &cfg.loss, true)?;
         let parts = ev.parts;
         losses[v] = parts.total;
-        if it < tenth {
-            early += parts.total;
-            n_early += 1;
-        }
-        if it + tenth >= iters {
-            late += parts.total;
-            n_late += 1;
-        }
+        losses_run.push(parts.total);
         let sel_losses: Vec<f64> = selected.iter().map(|&i| losses[i]).collect();
         if let Some(t) = mad_threshold(&sel_losses, cfg.mad_k, cfg.mad_floor)
             && parts.total > t
@@ -403,6 +416,19 @@ pub(crate) fn run_round(
         }
     }
     model.validate().map_err(diverged)?;
+    // Mean loss of the first and the last tenth of the steps run.
+    let ran = losses_run.len();
+    let tenth = tenth.min(ran.div_ceil(2)).max(1);
+    for (it, l) in losses_run.iter().enumerate() {
+        if it < tenth {
+            early += l;
+            n_early += 1;
+        }
+        if it + tenth >= ran {
+            late += l;
+            n_late += 1;
+        }
+    }
     report.loss_start = early / n_early.max(1) as f64;
     report.loss_end = late / n_late.max(1) as f64;
     if !(report.loss_end.is_finite() && report.loss_start.is_finite())
@@ -432,7 +458,9 @@ pub(crate) fn run_round(
     for i in order {
         let k = &field.keyframes[i];
         let start_pose = poses[i].pose(&base[i]);
-        if i < new_from && !selected.contains(&i) && refine_start.elapsed() > cfg.refine_budget {
+        if (i < new_from && !selected.contains(&i) && refine_start.elapsed() > cfg.refine_budget)
+            || late_now()
+        {
             continue;
         }
         let gn = cfg.align.iterations > 0;

@@ -648,3 +648,43 @@ fn align_gradient_matches_finite_differences() {
         }
     }
 }
+
+#[test]
+fn final_round_out_of_time_keeps_the_unregistered_poses() {
+    let gt = gt_box();
+    let poses = views();
+    let mut field = ObjectField::new(FieldConfig {
+        final_budget: std::time::Duration::ZERO,
+        ..quick()
+    });
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+    let mut given = Vec::new();
+    for (i, p) in poses.iter().enumerate().take(5) {
+        let mut kf = render_keyframe(&gt, i, p);
+        if i > 0 {
+            kf.t_cam_obj = perturb(p, 0.005, 0.03, &mut rng);
+        }
+        given.push(kf.t_cam_obj);
+        field.add_keyframe(kf).unwrap();
+    }
+    let t0 = Instant::now();
+    let report = field.run_final_round().unwrap();
+    let secs = t0.elapsed().as_secs_f64();
+    eprintln!(
+        "zero-budget final round: {secs:.2} s, warnings {:?}",
+        report.warnings
+    );
+    assert!(
+        report.warnings.iter().any(|w| w.contains("out of time")),
+        "{:?}",
+        report.warnings
+    );
+    // Nothing was registered or refined: every keyframe keeps the pose it came with.
+    for ((_, kept), given) in field.keyframe_poses().iter().zip(&given) {
+        let (dt, da) = pose_error(kept, given);
+        // (acos near 1 resolves ~1e-8 rad.)
+        assert!(dt < 1e-12 && da < 1e-6, "pose moved {dt} m / {da} rad");
+    }
+    assert!(!field.model().is_empty());
+    assert_eq!(field.rounds(), 1);
+}
