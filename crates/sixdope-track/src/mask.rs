@@ -623,6 +623,270 @@ fn drop_specks(mask: &mut [bool], w: usize, rect: (usize, usize, usize, usize), 
     }
 }
 
+/// Why [`mask_from_box`] could not make a mask.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum BoxMaskError {
+    /// The box is empty or lies outside the image.
+    #[error("box ({0}, {1}, {2}, {3}) is empty or outside the {4}x{5} image")]
+    BadBox(usize, usize, usize, usize, usize, usize),
+    /// The depth image and the camera disagree in size.
+    #[error("depth image is {0}x{1} but the camera is {2}x{3}")]
+    SizeMismatch(usize, usize, usize, usize),
+    /// No valid depth off the supporting plane near the box centre.
+    #[error("no valid depth near the box centre (off the supporting plane)")]
+    NoDepth,
+}
+
+/// Settings of [`mask_from_box`]; depths and distances in metres.
+#[derive(Debug, Clone)]
+pub struct BoxMaskConfig {
+    /// Width of the box's border ring used to fit the supporting plane, as a share of the box's
+    /// smaller side (at least 3 px).
+    pub ring: f64,
+    /// Plane inlier distance: `plane_tol + plane_tol_rel * z` metres.
+    pub plane_tol: f64,
+    /// Depth-proportional part of the plane inlier distance.
+    pub plane_tol_rel: f64,
+    /// A plane is removed only when at least this share of the ring's valid pixels lie on it.
+    pub plane_min_share: f64,
+    /// Neighbouring pixels are depth-continuous when their depths differ by at most
+    /// `step + step_rel * z` metres.
+    pub step: f64,
+    /// Depth-proportional part of the continuity step.
+    pub step_rel: f64,
+    /// Histogram bin (metres) of the depth mode near the box centre.
+    pub bin: f64,
+    /// Share of the box (each side) around its centre where the depth mode is taken and seeds are.
+    pub centre: f64,
+    /// RANSAC hypotheses for the plane.
+    pub iterations: usize,
+    /// How many pixels out from the grown region pixels without depth are added.
+    pub invalid_reach: usize,
+}
+
+impl Default for BoxMaskConfig {
+    fn default() -> Self {
+        Self {
+            ring: 0.1,
+            plane_tol: 0.006,
+            plane_tol_rel: 0.004,
+            plane_min_share: 0.25,
+            step: 0.004,
+            step_rel: 0.008,
+            bin: 0.01,
+            centre: 0.4,
+            iterations: 256,
+            invalid_reach: 4,
+        }
+    }
+}
+
+/// First object mask from a bounding-box prompt and depth alone (live start without a given mask).
+///
+/// `bbox = (x0, y0, x1, y1)` in pixels, exclusive ends (clamped to the image); `depth` in metres
+/// (0 or non-finite = no reading) with intrinsics `camera`. Steps: (1) a plane is fitted by RANSAC
+/// to the 3D points of the box's border ring (table, wall) and, when it holds enough of the ring,
+/// every box pixel on it is excluded; (2) the dominant depth mode of the remaining pixels in the
+/// box centre is taken as the object's depth; (3) a region grows from the centre pixels at that
+/// depth over depth-continuous pixels inside the box, never further in depth from the mode than
+/// the box's metric size; (4) enclosed holes are filled and only the largest piece is kept.
+/// Deterministic (fixed RANSAC seed).
+pub fn mask_from_box(
+    depth: &Image<f32>,
+    camera: &PinholeCamera,
+    bbox: (usize, usize, usize, usize),
+    cfg: &BoxMaskConfig,
+) -> Result<Image<bool>, BoxMaskError> {
+    use rand::{Rng, SeedableRng};
+    let (w, h) = depth.size();
+    if (w, h) != (camera.width, camera.height) {
+        return Err(BoxMaskError::SizeMismatch(
+            w,
+            h,
+            camera.width,
+            camera.height,
+        ));
+    }
+    let (x0, y0) = (bbox.0.min(w), bbox.1.min(h));
+    let (x1, y1) = (bbox.2.min(w), bbox.3.min(h));
+    if x1 <= x0 || y1 <= y0 {
+        return Err(BoxMaskError::BadBox(bbox.0, bbox.1, bbox.2, bbox.3, w, h));
+    }
+    let (bw, bh) = (x1 - x0, y1 - y0);
+    let z = depth.as_slice();
+    let point = |x: usize, y: usize| -> Option<nalgebra::Vector3<f64>> {
+        let d = z[y * w + x];
+        valid_depth(d).then(|| camera.unproject(x as f64, y as f64, f64::from(d)))
+    };
+
+    // (1) Supporting plane from the border ring.
+    let ring = ((cfg.ring * bw.min(bh) as f64).round() as usize).max(3);
+    let mut ring_pts = Vec::new();
+    for y in y0..y1 {
+        for x in x0..x1 {
+            let edge = (x - x0).min(x1 - 1 - x).min(y - y0).min(y1 - 1 - y);
+            if edge < ring
+                && let Some(p) = point(x, y)
+            {
+                ring_pts.push(p);
+            }
+        }
+    }
+    let tol = |p: &nalgebra::Vector3<f64>| cfg.plane_tol + cfg.plane_tol_rel * p.z;
+    let mut plane: Option<(nalgebra::Vector3<f64>, f64)> = None;
+    if ring_pts.len() >= 3 {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0x5eed_b0c5);
+        let mut best = (0usize, nalgebra::Vector3::zeros(), 0.0);
+        for _ in 0..cfg.iterations {
+            let a = ring_pts[rng.random_range(0..ring_pts.len())];
+            let b = ring_pts[rng.random_range(0..ring_pts.len())];
+            let c = ring_pts[rng.random_range(0..ring_pts.len())];
+            let n = (b - a).cross(&(c - a));
+            let norm = n.norm();
+            if norm < 1e-9 {
+                continue;
+            }
+            let n = n / norm;
+            let off = n.dot(&a);
+            let count = ring_pts
+                .iter()
+                .filter(|p| (n.dot(p) - off).abs() < tol(p))
+                .count();
+            if count > best.0 {
+                best = (count, n, off);
+            }
+        }
+        if best.0 as f64 >= cfg.plane_min_share * ring_pts.len() as f64 && best.0 >= 3 {
+            // Least-squares refit on the inliers.
+            let (n0, off0) = (best.1, best.2);
+            let inl: Vec<_> = ring_pts
+                .iter()
+                .filter(|p| (n0.dot(p) - off0).abs() < tol(p))
+                .collect();
+            let c = inl.iter().fold(nalgebra::Vector3::zeros(), |s, p| s + **p) / inl.len() as f64;
+            let cov = inl.iter().fold(nalgebra::Matrix3::zeros(), |s, p| {
+                let d = **p - c;
+                s + d * d.transpose()
+            });
+            let eig = nalgebra::SymmetricEigen::new(cov);
+            let imin = eig.eigenvalues.imin();
+            let n = eig.eigenvectors.column(imin).into_owned();
+            plane = Some(if n.iter().all(|v| v.is_finite()) {
+                (n, n.dot(&c))
+            } else {
+                (n0, off0)
+            });
+        }
+    }
+    let usable = |x: usize, y: usize| -> bool {
+        match point(x, y) {
+            None => false,
+            Some(p) => plane.is_none_or(|(n, off)| (n.dot(&p) - off).abs() >= tol(&p)),
+        }
+    };
+
+    // (2) Dominant depth mode in the centre.
+    let cx0 = x0 + ((1.0 - cfg.centre) * 0.5 * bw as f64) as usize;
+    let cx1 = (x1 - ((1.0 - cfg.centre) * 0.5 * bw as f64) as usize).max(cx0 + 1);
+    let cy0 = y0 + ((1.0 - cfg.centre) * 0.5 * bh as f64) as usize;
+    let cy1 = (y1 - ((1.0 - cfg.centre) * 0.5 * bh as f64) as usize).max(cy0 + 1);
+    let mut centre_z = Vec::new();
+    for y in cy0..cy1 {
+        for x in cx0..cx1 {
+            if usable(x, y) {
+                centre_z.push(f64::from(z[y * w + x]));
+            }
+        }
+    }
+    if centre_z.is_empty() {
+        return Err(BoxMaskError::NoDepth);
+    }
+    let zmin = centre_z.iter().copied().fold(f64::INFINITY, f64::min);
+    let zmax = centre_z.iter().copied().fold(0.0, f64::max);
+    let nb = (((zmax - zmin) / cfg.bin) as usize + 1).min(100_000);
+    let mut hist = vec![0usize; nb];
+    for &d in &centre_z {
+        hist[(((d - zmin) / cfg.bin) as usize).min(nb - 1)] += 1;
+    }
+    let smooth = |i: usize| -> usize {
+        hist[i] + if i > 0 { hist[i - 1] } else { 0 } + hist.get(i + 1).copied().unwrap_or(0)
+    };
+    let mode_bin = (0..nb)
+        .max_by_key(|&i| (smooth(i), usize::MAX - i))
+        .unwrap_or(0);
+    let mode = zmin + (mode_bin as f64 + 0.5) * cfg.bin;
+
+    // (3) Region growing over depth-continuous pixels.
+    let reach = (bw as f64 / camera.fx).max(bh as f64 / camera.fy) * mode;
+    let mut mask = vec![false; w * h];
+    let mut queue = VecDeque::new();
+    for y in cy0..cy1 {
+        for x in cx0..cx1 {
+            if usable(x, y) && (f64::from(z[y * w + x]) - mode).abs() <= 1.5 * cfg.bin {
+                mask[y * w + x] = true;
+                queue.push_back((x, y));
+            }
+        }
+    }
+    while let Some((x, y)) = queue.pop_front() {
+        let zp = f64::from(z[y * w + x]);
+        let step = cfg.step + cfg.step_rel * zp;
+        let mut visit = |nx: usize, ny: usize| {
+            let i = ny * w + nx;
+            if !mask[i] && usable(nx, ny) {
+                let zq = f64::from(z[i]);
+                if (zq - zp).abs() <= step && (zq - mode).abs() <= reach {
+                    mask[i] = true;
+                    queue.push_back((nx, ny));
+                }
+            }
+        };
+        if x > x0 {
+            visit(x - 1, y);
+        }
+        if x + 1 < x1 {
+            visit(x + 1, y);
+        }
+        if y > y0 {
+            visit(x, y - 1);
+        }
+        if y + 1 < y1 {
+            visit(x, y + 1);
+        }
+    }
+
+    // (4) Clean-up: pixels without depth next to the region (depth shadows and dropouts at the
+    // silhouette, where stereo depth fails) join it, up to `invalid_reach` pixels out; then only
+    // the largest piece is kept and its enclosed holes are filled.
+    for _ in 0..cfg.invalid_reach {
+        let mut add = Vec::new();
+        for y in y0..y1 {
+            for x in x0..x1 {
+                let i = y * w + x;
+                if !mask[i]
+                    && !valid_depth(z[i])
+                    && ((x > x0 && mask[i - 1])
+                        || (x + 1 < x1 && mask[i + 1])
+                        || (y > y0 && mask[i - w])
+                        || (y + 1 < y1 && mask[i + w]))
+                {
+                    add.push(i);
+                }
+            }
+        }
+        if add.is_empty() {
+            break;
+        }
+        for i in add {
+            mask[i] = true;
+        }
+    }
+    let rect = (x0, y0, x1, y1);
+    drop_specks(&mut mask, w, rect, 1.0);
+    fill_holes(&mut mask, w, rect, bw * bh);
+    Image::from_vec(w, h, mask).map_err(|_| BoxMaskError::SizeMismatch(w, h, w, h))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

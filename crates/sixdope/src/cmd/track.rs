@@ -19,6 +19,11 @@
 //! masks are written to `OUT/masks/<stem>.png` (0/255) as frames are done; `track.jsonl` gets
 //! each frame's mask quality and, against reference masks (`--mask-ref DIR`, else the
 //! sequence's own), its IoU, summarised in `summary.json` (`masks`).
+//!
+//! `--box X0,Y0,X1,Y1` makes the first mask from a bounding-box prompt and the first frame's
+//! depth (`sixdope_track::mask::mask_from_box`, written to `OUT/box_mask.png`) and propagates it.
+//! `--camera realsense` (a build with `--features realsense`) tracks a live Intel RealSense
+//! stream instead of SEQ, from a `--box` prompt, for `--end N` frames (default 300).
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -29,7 +34,9 @@ use anyhow::Context;
 use sixdope_geom::{Image, ObjectInCamera, Vec3};
 use sixdope_io::sequence::{Format, OpenOptions, Sequence, open_sequence};
 use sixdope_track::field::{FieldConfig, WorkerConfig};
-use sixdope_track::mask::{ConstantVelocity, PropagationConfig, propagate_mask};
+use sixdope_track::mask::{
+    BoxMaskConfig, ConstantVelocity, PropagationConfig, mask_from_box, propagate_mask,
+};
 use sixdope_track::{FrameInput, TrackStatus, Tracker, TrackerConfig};
 
 mod field_run;
@@ -38,7 +45,8 @@ use field_run::FieldRun;
 /// Arguments of `sixdope track`.
 #[derive(clap::Args, Debug, Clone)]
 pub struct Args {
-    /// Sequence folder (YCBInEOAT, YCB-V or a `sixdope synth` output).
+    /// Sequence folder (YCBInEOAT, YCB-V or a `sixdope synth` output); omitted with `--camera`.
+    #[arg(default_value = "-", hide_default_value = true)]
     pub seq: PathBuf,
     /// Output folder (created; existing files of the same names are replaced).
     #[arg(long)]
@@ -99,6 +107,112 @@ pub struct Args {
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
+    /// Bounding-box prompt `X0,Y0,X1,Y1` (pixels, exclusive ends) around the object in the first
+    /// frame: the first mask is made from it and the depth (written to `OUT/box_mask.png`) and
+    /// later masks are propagated, as with `--masks first`.
+    #[arg(long = "box", value_name = "X0,Y0,X1,Y1", value_parser = parse_box)]
+    pub bbox: Option<[u32; 4]>,
+    /// Live camera instead of SEQ: `realsense` (needs a build with `--features realsense`).
+    /// Tracks `--end N` frames (default 300) as they arrive; needs `--box`.
+    #[arg(long, value_name = "KIND")]
+    pub camera: Option<CameraKind>,
+}
+
+/// Live cameras of `--camera`.
+#[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CameraKind {
+    /// An Intel RealSense RGB-D camera (colour + depth aligned to colour, 640x480 at 30 fps).
+    Realsense,
+}
+
+/// Parses `X0,Y0,X1,Y1` (pixels) for `--box`.
+fn parse_box(s: &str) -> Result<[u32; 4], String> {
+    let v: Vec<u32> = s
+        .split(',')
+        .map(|t| t.trim().parse::<u32>())
+        .collect::<Result<_, _>>()
+        .map_err(|e| format!("expected X0,Y0,X1,Y1 in pixels: {e}"))?;
+    match v[..] {
+        [x0, y0, x1, y1] if x1 > x0 && y1 > y0 => Ok([x0, y0, x1, y1]),
+        [_, _, _, _] => Err("need X1 > X0 and Y1 > Y0".into()),
+        _ => Err(format!("expected 4 numbers X0,Y0,X1,Y1, got {}", v.len())),
+    }
+}
+
+/// Opens `--camera KIND` as a sequence of `n` live frames.
+fn open_camera(kind: CameraKind, n: usize) -> anyhow::Result<Box<dyn Sequence>> {
+    let CameraKind::Realsense = kind;
+    #[cfg(feature = "realsense")]
+    {
+        use sixdope_io::source::{RealsenseOptions, RealsenseSource, SourceSequence};
+        let opts = RealsenseOptions {
+            max_frames: Some(n),
+            ..RealsenseOptions::default()
+        };
+        let src = RealsenseSource::open(&opts)?;
+        Ok(Box::new(SourceSequence::new("realsense", Box::new(src), n)))
+    }
+    #[cfg(not(feature = "realsense"))]
+    {
+        let _ = n;
+        anyhow::bail!(
+            "--camera realsense: this sixdope was built without RealSense support; rebuild with \
+             `cargo build --release -p sixdope --features realsense` (librealsense2 must be found \
+             by pkg-config: see .ci/realsense-lib.sh)"
+        )
+    }
+}
+
+/// A sequence whose first tracked frame gets its mask from a `--box` prompt
+/// ([`mask_from_box`] on that frame's depth); other frames pass through.
+struct BoxPrompt {
+    inner: Box<dyn Sequence>,
+    first: usize,
+    bbox: (usize, usize, usize, usize),
+    png: PathBuf,
+}
+
+impl Sequence for BoxPrompt {
+    fn name(&self) -> String {
+        self.inner.name()
+    }
+    fn len(&self) -> usize {
+        self.inner.len()
+    }
+    fn stem(&self, i: usize) -> Option<&str> {
+        self.inner.stem(i)
+    }
+    fn camera(&self) -> sixdope_geom::PinholeCamera {
+        self.inner.camera()
+    }
+    fn gt_pose(&self, i: usize) -> Option<ObjectInCamera> {
+        self.inner.gt_pose(i)
+    }
+    fn frame(&self, i: usize) -> Result<sixdope_io::Frame, sixdope_io::IoError> {
+        let mut f = self.inner.frame(i)?;
+        if i == self.first {
+            let m = mask_from_box(&f.depth, &f.camera, self.bbox, &BoxMaskConfig::default())
+                .map_err(|e| sixdope_io::IoError::Invalid(format!("--box: frame {i}: {e}")))?;
+            match &f.mask {
+                Some(given) if given.size() == m.size() => eprintln!(
+                    "box mask: {} px, IoU {:.4} with the frame's own mask ({} px)",
+                    m.count(),
+                    m.iou(given),
+                    given.count()
+                ),
+                _ => eprintln!("box mask: {} px", m.count()),
+            }
+            if let Some(dir) = self.png.parent() {
+                std::fs::create_dir_all(dir).map_err(|e| sixdope_io::IoError::Os {
+                    path: dir.to_path_buf(),
+                    source: e,
+                })?;
+            }
+            sixdope_io::image_io::write_mask_png(&self.png, &m)?;
+            f.mask = Some(m);
+        }
+        Ok(f)
+    }
 }
 
 /// Object-field switches shared by `track` and `demo`.
@@ -1141,8 +1255,22 @@ pub fn report(out: &Path, run: &RunOutput, evaluation: Option<&sixdope_eval::Pos
 }
 
 /// Runs `sixdope track`.
-pub fn run(args: Args) -> anyhow::Result<()> {
-    let seq = open(&args)?;
+pub fn run(mut args: Args) -> anyhow::Result<()> {
+    if args.bbox.is_some() {
+        args.first_mask_only = true;
+    }
+    let seq = match &args.camera {
+        Some(kind) => {
+            if args.bbox.is_none() {
+                anyhow::bail!("--camera needs a first-mask prompt: --box X0,Y0,X1,Y1");
+            }
+            open_camera(*kind, args.end.unwrap_or(300))?
+        }
+        None if args.seq == Path::new("-") => {
+            anyhow::bail!("missing SEQ (a sequence folder), or --camera realsense")
+        }
+        None => open(&args)?,
+    };
     let n = seq.len();
     let end = args.end.unwrap_or(n).min(n);
     if args.start >= end {
@@ -1154,6 +1282,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         );
     }
     let indices: Vec<usize> = (args.start..end).step_by(args.stride.max(1)).collect();
+    let seq: Box<dyn Sequence> = match args.bbox {
+        Some([x0, y0, x1, y1]) => Box::new(BoxPrompt {
+            inner: seq,
+            first: indices[0],
+            bbox: (x0 as usize, y0 as usize, x1 as usize, y1 as usize),
+            png: args.out.join("box_mask.png"),
+        }),
+        None => seq,
+    };
     let config = TrackerConfig {
         optimize_keyframes: args.optimize_keyframes,
         ..TrackerConfig::default()

@@ -7,12 +7,19 @@
 //!   would deliver it: when the consumer asks, it gets the *newest* released frame and every older
 //!   undelivered one is dropped. This is how `--realtime FPS` is measured without a camera, and
 //!   everything behind a live camera is tested through it.
+//! - `RealsenseSource` (cargo feature `realsense`): an Intel RealSense camera through
+//!   librealsense2, a thin adapter delivering the same [`SourceFrame`]s.
 
 use std::time::{Duration, Instant};
 
 use sixdope_geom::PinholeCamera;
 
 use crate::{Frame, IoError, Sequence};
+
+#[cfg(feature = "realsense")]
+mod realsense;
+#[cfg(feature = "realsense")]
+pub use realsense::{RealsenseOptions, RealsenseSource};
 
 /// A frame from a [`Source`], with when it was captured (released by the camera).
 #[derive(Debug, Clone)]
@@ -161,6 +168,66 @@ impl Source for RealtimeSource {
     }
 }
 
+/// A [`Source`] read as a [`Sequence`] of at most `len` frames, for code that pulls frames by
+/// index in increasing order (the tracking pipeline): each [`Sequence::frame`] call takes the
+/// source's next frame, whatever index is asked for, and renumbers it to that index. Past the
+/// end of the stream it fails with [`IoError::Invalid`].
+pub struct SourceSequence {
+    name: String,
+    source: std::sync::Mutex<Box<dyn Source>>,
+    camera: PinholeCamera,
+    stems: Vec<String>,
+}
+
+impl SourceSequence {
+    /// Wraps `source` as a sequence named `name` of `len` frames (stems `000000`, `000001`, ...).
+    pub fn new(name: &str, source: Box<dyn Source>, len: usize) -> Self {
+        Self {
+            name: name.to_string(),
+            camera: source.camera(),
+            source: std::sync::Mutex::new(source),
+            stems: (0..len).map(|i| format!("{i:06}")).collect(),
+        }
+    }
+}
+
+impl Sequence for SourceSequence {
+    fn name(&self) -> String {
+        self.name.clone()
+    }
+    fn len(&self) -> usize {
+        self.stems.len()
+    }
+    fn stem(&self, i: usize) -> Option<&str> {
+        self.stems.get(i).map(String::as_str)
+    }
+    fn camera(&self) -> PinholeCamera {
+        self.camera
+    }
+    fn frame(&self, i: usize) -> Result<Frame, IoError> {
+        let mut src = self
+            .source
+            .lock()
+            .map_err(|_| IoError::Invalid(format!("{}: source poisoned", self.name)))?;
+        match src.next_frame() {
+            None => Err(IoError::Invalid(format!(
+                "{}: the stream ended before frame {i}",
+                self.name
+            ))),
+            Some(r) => r.map(|sf| {
+                let mut f = sf.frame;
+                f.index = i;
+                f.stem = self
+                    .stems
+                    .get(i)
+                    .cloned()
+                    .unwrap_or_else(|| format!("{i:06}"));
+                f
+            }),
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -225,6 +292,21 @@ mod tests {
         // Every frame is accounted for: taken (good or bad) or dropped; the last is never dropped.
         assert_eq!(taken + s.dropped(), 20);
         assert_eq!(delivered.last(), Some(&19));
+    }
+
+    #[test]
+    fn source_sequence_pulls_in_order_and_renumbers() {
+        let src = ReplaySource::new(Box::new(Tiny(5)), vec![0, 2, 4]);
+        let seq = SourceSequence::new("live", Box::new(src), 4);
+        assert_eq!(seq.len(), 4);
+        assert_eq!(seq.stem(3), Some("000003"));
+        let f = seq.frame(0).expect("first");
+        assert_eq!((f.index, f.stem.as_str()), (0, "000000"));
+        assert_eq!(seq.frame(1).expect("second").index, 1);
+        assert_eq!(seq.frame(2).expect("third").index, 2);
+        // Three recorded frames only: the fourth read reports the end of the stream.
+        let e = seq.frame(3).expect_err("ended");
+        assert!(e.to_string().contains("ended before frame 3"), "{e}");
     }
 
     #[test]
