@@ -12,9 +12,10 @@
 # Idempotent: a second run reuses the cache. Usage:
 #   eval "$(.ci/realsense-lib.sh)"     # sets PKG_CONFIG_PATH and LD_LIBRARY_PATH
 #   cargo build --release -p sixdope --features realsense
-# Running a binary that talks to a camera also needs the wheel's unresolved Python symbols
-# satisfied: LD_PRELOAD=libpython3.11.so.1 (printed as a comment below), plus USB access to the
-# camera (Intel's udev rules or root).
+# A binary built this way needs LD_LIBRARY_PATH at run time (printed), and the wheel's unresolved
+# Python symbols satisfied: the copy of the module made here loads libpython3.11 itself
+# (patchelf), else LD_PRELOAD is printed too. A camera also needs USB access (Intel's udev rules
+# or root).
 # Environment: REALSENSE_CACHE (default $HOME/.cache/sixdope-realsense), REALSENSE_WHEEL_VERSION
 # (default 2.56.5.*, the version realsense-sys 2.56.5's bindings were generated from).
 set -euo pipefail
@@ -64,9 +65,33 @@ if command -v nm >/dev/null && ! nm -D --defined-only "$module" | grep ' rs2_get
   exit 1
 fi
 
-soname=$(readelf -d "$module" 2>/dev/null | sed -n 's/.*(SONAME).*\[\(.*\)\]/\1/p' || true)
-ln -sfn "$module" "$cache/lib/librealsense2.so"
-[ -z "$soname" ] || ln -sfn "$module" "$cache/lib/$soname"
+# The module leaves Python's C API (Py*) unresolved. With libpython3.11 and patchelf present, a
+# copy of it is made to load libpython itself, so programs need no LD_PRELOAD; otherwise they
+# must run with LD_PRELOAD=libpython3.11.so.1.0.
+pyso=$(ldconfig -p 2>/dev/null | sed -n 's/.*\(libpython3\.11\.so\.1\.0\) .*=> .*/\1/p' | head -n1 || true)
+if [ -z "$pyso" ] && command -v apt-get >/dev/null; then
+  apt-get install -y -q libpython3.11 >&2 || log "warning: cannot install libpython3.11"
+  pyso=$(ldconfig -p 2>/dev/null | sed -n 's/.*\(libpython3\.11\.so\.1\.0\) .*=> .*/\1/p' | head -n1 || true)
+fi
+if ! command -v patchelf >/dev/null && command -v apt-get >/dev/null; then
+  apt-get install -y -q patchelf >&2 || log "warning: cannot install patchelf"
+fi
+target="$module"
+preload=""
+if [ -n "$pyso" ] && command -v patchelf >/dev/null; then
+  target="$cache/lib/librealsense2-wheel.so"
+  if [ ! -e "$target" ]; then
+    cp "$module" "$target.tmp"
+    patchelf --add-needed "$pyso" "$target.tmp"
+    mv "$target.tmp" "$target"
+  fi
+else
+  preload="${pyso:-libpython3.11.so.1.0}"
+  log "note: run programs with LD_PRELOAD=$preload (libpython3.11 or patchelf missing)"
+fi
+soname=$(readelf -d "$target" 2>/dev/null | sed -n 's/.*(SONAME).*\[\(.*\)\]/\1/p' || true)
+ln -sfn "$target" "$cache/lib/librealsense2.so"
+[ -z "$soname" ] || ln -sfn "$target" "$cache/lib/$soname"
 ver=$(find "$cache/wheel" -maxdepth 1 -name 'pyrealsense2-*.dist-info' | sed -n 's/.*pyrealsense2-\(.*\)\.dist-info/\1/p' | head -n1)
 cat > "$cache/pkgconfig/realsense2.pc" <<PC
 prefix=$cache
@@ -79,8 +104,7 @@ Libs: -L\${libdir} -lrealsense2
 Cflags: -I\${includedir}
 PC
 
-pyso=$(ldconfig -p 2>/dev/null | sed -n 's/.*libpython3\.11\.so\.1\(\.0\)\? .*=> \(.*\)/\2/p' | head -n1 || true)
 log "librealsense2 ${ver:-?} ready in $cache"
 echo "export PKG_CONFIG_PATH=\"$cache/pkgconfig\${PKG_CONFIG_PATH:+:\$PKG_CONFIG_PATH}\""
 echo "export LD_LIBRARY_PATH=\"$cache/lib\${LD_LIBRARY_PATH:+:\$LD_LIBRARY_PATH}\""
-echo "# to run against a camera also: export LD_PRELOAD=${pyso:-libpython3.11.so.1}"
+[ -z "$preload" ] || echo "export LD_PRELOAD=\"$preload\""
