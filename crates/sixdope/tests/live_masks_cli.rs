@@ -5,49 +5,14 @@
 
 #![allow(clippy::unwrap_used)] // test helpers: a failure should panic with its message
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 
 use sixdope_geom::Image;
-use sixdope_synth::{ModelSpec, NoiseLevel, SynthConfig};
+use sixdope_synth::{ModelSpec, SynthConfig};
 
-fn exe() -> PathBuf {
-    PathBuf::from(env!("CARGO_BIN_EXE_sixdope"))
-}
-
-/// A small 320x240 textured box sequence with ground truth, masks and `points.xyz`.
-fn synth(dir: &Path, frames: usize) {
-    let cfg = SynthConfig {
-        model: "builtin:box".parse::<ModelSpec>().unwrap(),
-        frames,
-        seed: 3,
-        speed_deg: 2.0,
-        occluders: 0,
-        noise: NoiseLevel::Realsense,
-        width: 320,
-        height: 240,
-        distance: 0.5,
-        ..SynthConfig::default()
-    };
-    sixdope_synth::generate(&cfg, dir, &mut |_, _| {}).unwrap();
-}
-
-/// Sorted file stems of a folder.
-fn stems(dir: &Path) -> Vec<String> {
-    let mut v: Vec<String> = std::fs::read_dir(dir)
-        .unwrap()
-        .map(|e| {
-            e.unwrap()
-                .path()
-                .file_stem()
-                .unwrap()
-                .to_string_lossy()
-                .into_owned()
-        })
-        .collect();
-    v.sort();
-    v
-}
+mod common;
+use common::{Run, adds_auc, exe, stems, synth};
 
 /// A folder holding only the first frame's mask of `seq` (as `masks_first_frame` on mustard0).
 fn first_mask_dir(seq: &Path, dir: &Path) -> String {
@@ -61,49 +26,13 @@ fn first_mask_dir(seq: &Path, dir: &Path) -> String {
     dir.to_str().unwrap().to_string()
 }
 
-struct Run {
-    ok: bool,
-    stdout: String,
-    stderr: String,
-    log: Vec<serde_json::Value>,
-    summary: serde_json::Value,
-}
-
+/// `sixdope track SEQ --out OUT --quiet --no-report --no-field EXTRA...`.
 fn track(seq: &Path, out: &Path, extra: &[&str]) -> Run {
-    let o = Command::new(exe())
-        .arg("track")
-        .arg(seq)
-        .arg("--out")
-        .arg(out)
-        .args(["--quiet", "--no-report", "--no-field"])
-        .args(extra)
-        .output()
-        .unwrap();
-    let log = std::fs::read_to_string(out.join("track.jsonl"))
-        .map(|t| {
-            t.lines()
-                .map(|l| serde_json::from_str(l).unwrap())
-                .collect()
-        })
-        .unwrap_or_default();
-    let summary = std::fs::read_to_string(out.join("summary.json"))
-        .map(|t| serde_json::from_str(&t).unwrap())
-        .unwrap_or(serde_json::Value::Null);
-    Run {
-        ok: o.status.success(),
-        stdout: String::from_utf8_lossy(&o.stdout).into_owned(),
-        stderr: String::from_utf8_lossy(&o.stderr).into_owned(),
-        log,
-        summary,
-    }
-}
-
-fn adds_auc(stdout: &str) -> f64 {
-    let l = stdout
-        .lines()
-        .find(|l| l.starts_with("ADD-S AUC"))
-        .unwrap_or_else(|| panic!("no ADD-S line in {stdout}"));
-    l.split_whitespace().nth(2).unwrap().parse().unwrap()
+    let args: Vec<&str> = ["--no-report", "--no-field"]
+        .into_iter()
+        .chain(extra.iter().copied())
+        .collect();
+    common::track(seq, out, &args)
 }
 
 /// Measured on this sequence: mean IoU 0.972, lowest 0.924 (29 propagated frames); the

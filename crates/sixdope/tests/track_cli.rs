@@ -5,95 +5,13 @@
 
 #![allow(clippy::unwrap_used)] // test helpers: a failure should panic with its message
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 
 use sixdope_geom::Image;
-use sixdope_synth::{ModelSpec, NoiseLevel, SynthConfig};
 
-fn exe() -> PathBuf {
-    PathBuf::from(env!("CARGO_BIN_EXE_sixdope"))
-}
-
-/// A small 320x240 textured box sequence with ground truth and `points.xyz`.
-fn synth(dir: &Path, frames: usize) {
-    let cfg = SynthConfig {
-        model: "builtin:box".parse::<ModelSpec>().unwrap(),
-        frames,
-        seed: 3,
-        speed_deg: 2.0,
-        occluders: 0,
-        noise: NoiseLevel::Realsense,
-        width: 320,
-        height: 240,
-        distance: 0.5,
-        ..SynthConfig::default()
-    };
-    sixdope_synth::generate(&cfg, dir, &mut |_, _| {}).unwrap();
-}
-
-fn stems(dir: &Path) -> Vec<String> {
-    let mut v: Vec<String> = std::fs::read_dir(dir.join("rgb"))
-        .unwrap()
-        .map(|e| {
-            e.unwrap()
-                .path()
-                .file_stem()
-                .unwrap()
-                .to_string_lossy()
-                .into_owned()
-        })
-        .collect();
-    v.sort();
-    v
-}
-
-struct Run {
-    ok: bool,
-    stdout: String,
-    stderr: String,
-    log: Vec<serde_json::Value>,
-    summary: serde_json::Value,
-}
-
-fn track(seq: &Path, out: &Path, extra: &[&str]) -> Run {
-    let o = Command::new(exe())
-        .arg("track")
-        .arg(seq)
-        .arg("--out")
-        .arg(out)
-        .arg("--quiet")
-        .args(extra)
-        .output()
-        .unwrap();
-    let stdout = String::from_utf8_lossy(&o.stdout).into_owned();
-    let stderr = String::from_utf8_lossy(&o.stderr).into_owned();
-    let log = std::fs::read_to_string(out.join("track.jsonl"))
-        .map(|t| {
-            t.lines()
-                .map(|l| serde_json::from_str(l).unwrap())
-                .collect()
-        })
-        .unwrap_or_default();
-    let summary = std::fs::read_to_string(out.join("summary.json"))
-        .map(|t| serde_json::from_str(&t).unwrap())
-        .unwrap_or(serde_json::Value::Null);
-    Run {
-        ok: o.status.success(),
-        stdout,
-        stderr,
-        log,
-        summary,
-    }
-}
-
-fn adds_auc(stdout: &str) -> f64 {
-    let l = stdout
-        .lines()
-        .find(|l| l.starts_with("ADD-S AUC"))
-        .unwrap_or_else(|| panic!("no ADD-S line in {stdout}"));
-    l.split_whitespace().nth(2).unwrap().parse().unwrap()
-}
+mod common;
+use common::{adds_auc, exe, stems, synth, track};
 
 #[test]
 fn tracks_a_synthetic_box_and_writes_every_output() {
@@ -107,7 +25,7 @@ fn tracks_a_synthetic_box_and_writes_every_output() {
         &["--eval", seq.join("points.xyz").to_str().unwrap()],
     );
     assert!(r.ok, "{}\n{}", r.stdout, r.stderr);
-    let st = stems(&seq);
+    let st = stems(&seq.join("rgb"));
     assert_eq!(r.log.len(), st.len());
     for (line, stem) in r.log.iter().zip(&st) {
         assert_eq!(line["stem"], stem.as_str());
@@ -155,7 +73,7 @@ fn bad_frames_are_reported_and_tracking_goes_on() {
     let tmp = tempfile::tempdir().unwrap();
     let seq = tmp.path().join("seq");
     synth(&seq, 24);
-    let st = stems(&seq);
+    let st = stems(&seq.join("rgb"));
     // Frame 6: empty mask. Frame 11: all-zero depth. Frame 16: corrupt colour file.
     sixdope_io::image_io::write_mask_png(
         &seq.join("masks").join(format!("{}.png", st[6])),
@@ -223,7 +141,7 @@ fn missing_depth_file_skips_that_frame_with_a_warning() {
     let tmp = tempfile::tempdir().unwrap();
     let seq = tmp.path().join("seq");
     synth(&seq, 12);
-    let st = stems(&seq);
+    let st = stems(&seq.join("rgb"));
     std::fs::remove_file(seq.join("depth").join(format!("{}.png", st[5]))).unwrap();
     std::fs::remove_file(seq.join("annotated_poses").join(format!("{}.txt", st[5]))).unwrap();
     let out = tmp.path().join("out");
