@@ -93,14 +93,56 @@ pub fn chamfer(
     t_pred0: &ObjectInCamera,
     opts: &ChamferOptions,
 ) -> Result<ChamferReport, EvalError> {
-    if opts.n_samples == 0 {
-        return Err(EvalError::Invalid(
-            "Chamfer distance needs n_samples > 0".into(),
-        ));
+    check_samples(opts)?;
+    let gt_pts = gt_samples(gt_mesh, opts)?;
+    chamfer_core(gt_mesh, &gt_pts, None, pred_mesh, t_gt0, t_pred0, opts)
+}
+
+/// [`chamfer`] with completeness measured only over `observed`, the samples of the GT surface
+/// (GT object frame, metres) that the sequence saw ([`crate::VisibleSurface::visible_points`]):
+/// `CD = 0.5 * (mean d(observed -> pred) + mean d(pred -> full GT)) * 100`. A single camera
+/// cannot rebuild what it never saw, so the unseen part does not count against completeness
+/// (BundleSDF scores HO3D against its `visible_mesh.ply` for the same reason), while accuracy
+/// (and ICP, when on) still uses the whole GT surface, so nothing the reconstruction invents
+/// there is forgiven.
+pub fn chamfer_observed(
+    gt_mesh: &TriMesh,
+    observed: &[Vec3],
+    pred_mesh: &TriMesh,
+    t_gt0: &ObjectInCamera,
+    t_pred0: &ObjectInCamera,
+    opts: &ChamferOptions,
+) -> Result<ChamferReport, EvalError> {
+    check_samples(opts)?;
+    if observed.is_empty() || observed.iter().any(|p| !p.iter().all(|c| c.is_finite())) {
+        return Err(EvalError::Invalid(format!(
+            "Chamfer distance needs finite observed ground-truth samples, got {} (none observed?)",
+            observed.len()
+        )));
     }
-    gt_mesh
-        .validate()
-        .map_err(|e| EvalError::Invalid(format!("ground-truth mesh: {e}")))?;
+    let gt_pts = gt_samples(gt_mesh, opts)?;
+    chamfer_core(
+        gt_mesh,
+        &gt_pts,
+        Some(observed),
+        pred_mesh,
+        t_gt0,
+        t_pred0,
+        opts,
+    )
+}
+
+/// Steps 1-5 of the module documentation; completeness over `complete_over` when given, else
+/// over `gt_pts`.
+fn chamfer_core(
+    gt_mesh: &TriMesh,
+    gt_pts: &[Vec3],
+    complete_over: Option<&[Vec3]>,
+    pred_mesh: &TriMesh,
+    t_gt0: &ObjectInCamera,
+    t_pred0: &ObjectInCamera,
+    opts: &ChamferOptions,
+) -> Result<ChamferReport, EvalError> {
     pred_mesh
         .validate()
         .map_err(|e| EvalError::Invalid(format!("predicted mesh: {e}")))?;
@@ -124,17 +166,16 @@ pub fn chamfer(
     let pred_faces_kept = faces.len();
     let cropped = TriMesh { faces, ..moved };
 
-    let gt_pts = samples(gt_mesh, opts, "ground-truth mesh")?;
     let mut pred_pts = samples(
         &cropped,
         opts,
         "predicted mesh (after moving it into the GT frame and cropping to the GT box + margin)",
     )?;
 
-    let gt_tree = KdTree3::new(&gt_pts)?;
+    let gt_tree = KdTree3::new(gt_pts)?;
     let (mut icp_fitness, mut icp_rmse_m) = (None, None);
     if opts.icp {
-        let r = icp_point_to_point(&pred_pts, &gt_tree, &gt_pts, &opts.icp_options)?;
+        let r = icp_point_to_point(&pred_pts, &gt_tree, gt_pts, &opts.icp_options)?;
         for p in &mut pred_pts {
             *p = r.transform.transform_point(p);
         }
@@ -143,7 +184,7 @@ pub fn chamfer(
     }
     let pred_tree = KdTree3::new(&pred_pts)?;
     let mean = |v: Vec<f64>| v.iter().sum::<f64>() / v.len() as f64;
-    let gt_to_pred_m = mean(pred_tree.nearest_distances(&gt_pts));
+    let gt_to_pred_m = mean(pred_tree.nearest_distances(complete_over.unwrap_or(gt_pts)));
     let pred_to_gt_m = mean(gt_tree.nearest_distances(&pred_pts));
     Ok(ChamferReport {
         chamfer_cm: 0.5 * (gt_to_pred_m + pred_to_gt_m) * 100.0,
@@ -154,6 +195,22 @@ pub fn chamfer(
         icp_fitness,
         icp_rmse_m,
     })
+}
+
+fn gt_samples(gt_mesh: &TriMesh, opts: &ChamferOptions) -> Result<Vec<Vec3>, EvalError> {
+    gt_mesh
+        .validate()
+        .map_err(|e| EvalError::Invalid(format!("ground-truth mesh: {e}")))?;
+    samples(gt_mesh, opts, "ground-truth mesh")
+}
+
+fn check_samples(opts: &ChamferOptions) -> Result<(), EvalError> {
+    if opts.n_samples == 0 {
+        return Err(EvalError::Invalid(
+            "Chamfer distance needs n_samples > 0".into(),
+        ));
+    }
+    Ok(())
 }
 
 fn samples(mesh: &TriMesh, opts: &ChamferOptions, what: &str) -> Result<Vec<Vec3>, EvalError> {

@@ -37,11 +37,13 @@ pub mod icp;
 pub mod marching_cubes;
 pub mod pose;
 pub mod tsdf;
+pub mod visible;
 
-pub use chamfer::{ChamferOptions, ChamferReport, chamfer, chamfer_cm};
+pub use chamfer::{ChamferOptions, ChamferReport, chamfer, chamfer_cm, chamfer_observed};
 pub use marching_cubes::{ScalarGrid, marching_cubes};
 pub use pose::{FrameError, PoseEvaluation, PoseReport, reference_frame};
 pub use tsdf::TsdfVolume;
+pub use visible::VisibleSurface;
 
 /// Errors of the metrics: inputs that cannot be scored.
 #[derive(Debug, thiserror::Error)]

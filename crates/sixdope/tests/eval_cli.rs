@@ -396,3 +396,53 @@ fn mustard0_against_itself_scores_100() {
     let v = json(&out);
     assert!(v["chamfer_cm"].as_f64().unwrap() < 1e-6, "{v}");
 }
+
+#[test]
+fn chamfer_against_the_observed_surface_of_a_synthetic_sequence() {
+    let dir = tempfile::tempdir().unwrap();
+    let seq = dir.path().join("seq");
+    let s = seq.to_str().unwrap();
+    let out = sixdope(&[
+        "synth", "--out", s, "--frames", "12", "--width", "160", "--height", "120",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let poses = seq.join("annotated_poses");
+    let model = seq.join("model.ply");
+    let (p, m) = (poses.to_str().unwrap(), model.to_str().unwrap());
+    let base = [
+        "eval",
+        "--json",
+        "--gt",
+        p,
+        "--pred",
+        p,
+        "--model",
+        m,
+        "--gt-mesh",
+        m,
+        "--pred-mesh",
+        m,
+        "--mesh-samples",
+        "20000",
+    ];
+    let mut args = base.to_vec();
+    args.extend_from_slice(&["--visible-from", s, "--visible-stride", "2"]);
+    let v = json(&sixdope(&args));
+    // The GT mesh against itself: 0 both ways; 12 frames of a slow spiral see only part of it.
+    assert!(v["chamfer_cm"].as_f64().unwrap() < 1e-6, "{v}");
+    assert!(v["chamfer_visible_cm"].as_f64().unwrap() < 1e-6, "{v}");
+    let f = v["visible_fraction"].as_f64().unwrap();
+    assert!(f > 0.1 && f < 0.9, "{v}");
+    // Without --visible-from, no such keys.
+    let v = json(&sixdope(&base));
+    assert!(v.get("chamfer_visible_cm").is_none() && v.get("visible_fraction").is_none());
+    // A folder that is no sequence is one clear error.
+    let mut args = base.to_vec();
+    let missing = dir.path().join("nowhere");
+    args.extend_from_slice(&["--visible-from", missing.to_str().unwrap()]);
+    assert_one_line_error(&sixdope(&args), &["nowhere"]);
+}

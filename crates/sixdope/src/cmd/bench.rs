@@ -210,6 +210,9 @@ pub struct Row {
     /// Chamfer distance of the reconstructed mesh (`mesh.ply`) to the GT mesh, cm (when both
     /// exist and the sequence has ground-truth poses for the frame alignment).
     pub chamfer_cm: Option<f64>,
+    /// The same with completeness over only the GT surface the sequence observed
+    /// ([`sixdope_eval::chamfer_observed`]), cm.
+    pub chamfer_observed_cm: Option<f64>,
     /// Mean tracking time per frame, milliseconds (decoding excluded).
     pub mean_ms: f64,
     /// Frames marked lost.
@@ -236,6 +239,8 @@ pub struct MeanRow {
     pub add_auc: Option<f64>,
     /// Mean Chamfer distance, cm (over the sequences that have one).
     pub chamfer_cm: Option<f64>,
+    /// Mean observed-surface Chamfer distance, cm (over the sequences that have one).
+    pub chamfer_observed_cm: Option<f64>,
     /// Mean of the per-sequence mean times, milliseconds per frame.
     pub mean_ms: Option<f64>,
 }
@@ -374,15 +379,18 @@ fn read_mesh(p: &Path) -> anyhow::Result<TriMesh> {
     sixdope_io::mesh::read_mesh(p).with_context(|| format!("reading mesh {}", p.display()))
 }
 
-/// Chamfer distance (cm) of `OUT/mesh.ply` (tracker's object frame) to the GT mesh (GT object
+/// Chamfer distances (cm) of `OUT/mesh.ply` (tracker's object frame) to the GT mesh (GT object
 /// frame), aligned through the poses of the first frame with both a GT and a tracked pose, as
-/// `sixdope eval --gt-mesh --pred-mesh` does. `Ok(None)` when there is nothing to compare.
+/// `sixdope eval --gt-mesh --pred-mesh` does: against the whole GT surface, and with
+/// completeness over the part the sequence observed (`observed` reopens the sequence for that,
+/// as `--visible-from` does). `Ok(None)` when there is nothing to compare.
 fn chamfer_of_run(
     out: &Path,
     gt_mesh: Option<&TriMesh>,
     gt: &[(String, sixdope_geom::ObjectInCamera)],
     poses: &[(String, sixdope_geom::ObjectInCamera)],
-) -> anyhow::Result<Option<f64>> {
+    observed: impl FnOnce() -> anyhow::Result<Box<dyn Sequence>>,
+) -> anyhow::Result<Option<(f64, f64)>> {
     let pred_path = out.join("mesh.ply");
     let Some(gt_mesh) = gt_mesh else {
         return Ok(None);
@@ -394,9 +402,21 @@ fn chamfer_of_run(
         return Ok(None);
     };
     let pm = read_mesh(&pred_path)?;
-    let cd = sixdope_eval::chamfer_cm(gt_mesh, &pm, &gt0, &pred0, false, 100_000, 0)
-        .with_context(|| format!("Chamfer distance of {}", pred_path.display()))?;
-    Ok(Some(cd))
+    let what = || format!("Chamfer distance of {}", pred_path.display());
+    let opts = sixdope_eval::ChamferOptions::default();
+    let full = sixdope_eval::chamfer(gt_mesh, &pm, &gt0, &pred0, &opts).with_context(what)?;
+    let seq = observed()?;
+    let obs = super::eval::ObservedOptions {
+        stride: 5,
+        samples: opts.n_samples,
+        seed: opts.seed,
+        progress: false,
+    };
+    let vis = super::eval::observed_surface_of(seq.as_ref(), gt, gt_mesh, &obs)?;
+    let seen =
+        sixdope_eval::chamfer_observed(gt_mesh, &vis.visible_points(), &pm, &gt0, &pred0, &opts)
+            .with_context(what)?;
+    Ok(Some((full.chamfer_cm, seen.chamfer_cm)))
 }
 
 /// Runs one suite entry in one configuration, writing its outputs under `out`.
@@ -444,7 +464,8 @@ fn run_entry(
         notes.push("no ground-truth poses: no ADD / ADD-S / CD".to_string());
     }
     super::track::write_summary(out, &run.summary)?;
-    let chamfer = match chamfer_of_run(out, gt_mesh.as_ref(), &run.gt, &run.poses) {
+    let reopen = || open_entry(e, base).map(|o| o.seq);
+    let chamfer = match chamfer_of_run(out, gt_mesh.as_ref(), &run.gt, &run.poses, reopen) {
         Ok(c) => c,
         Err(err) => {
             eprintln!("warning: {} ({}): {err:#}", e.name, config.label());
@@ -476,7 +497,8 @@ fn run_entry(
         frames: run.summary.frames,
         adds_auc: run.summary.adds_auc,
         add_auc: run.summary.add_auc,
-        chamfer_cm: chamfer,
+        chamfer_cm: chamfer.map(|c| c.0),
+        chamfer_observed_cm: chamfer.map(|c| c.1),
         mean_ms: run.summary.mean_ms,
         lost: run.summary.lost_frames.len(),
         splats: run.summary.field.as_ref().map_or(0, |f| f.splats),
@@ -531,6 +553,7 @@ pub fn means(rows: &[Row]) -> Vec<MeanRow> {
                 adds_auc: mean_of(of(), |r| r.adds_auc),
                 add_auc: mean_of(of(), |r| r.add_auc),
                 chamfer_cm: mean_of(of(), |r| r.chamfer_cm),
+                chamfer_observed_cm: mean_of(of(), |r| r.chamfer_observed_cm),
                 mean_ms: mean_of(of(), |r| Some(r.mean_ms)),
             }
         })
@@ -543,7 +566,7 @@ pub fn markdown(title: &str, rows: &[Row], ablation: bool) -> String {
     let cfg_head = if ablation { " configuration |" } else { "" };
     let cfg_rule = if ablation { "---|" } else { "" };
     let mut s = format!(
-        "## {title}\n\n| sequence |{cfg_head} frames | ADD-S AUC | ADD AUC | CD (cm) | ms/frame | lost |\n|---|{cfg_rule}---:|---:|---:|---:|---:|---:|\n"
+        "## {title}\n\n| sequence |{cfg_head} frames | ADD-S AUC | ADD AUC | CD (cm) | CD obs (cm) | ms/frame | lost |\n|---|{cfg_rule}---:|---:|---:|---:|---:|---:|---:|\n"
     );
     for r in rows {
         let cfg = if ablation {
@@ -553,44 +576,47 @@ pub fn markdown(title: &str, rows: &[Row], ablation: bool) -> String {
         };
         if let Some(e) = &r.error {
             s.push_str(&format!(
-                "| {} |{cfg} failed: {} | | | | | |\n",
+                "| {} |{cfg} failed: {} | | | | | | |\n",
                 r.sequence,
                 e.replace('|', "/").replace('\n', " ")
             ));
             continue;
         }
         s.push_str(&format!(
-            "| {} |{cfg} {} | {} | {} | {} | {:.1} | {} |\n",
+            "| {} |{cfg} {} | {} | {} | {} | {} | {:.1} | {} |\n",
             r.sequence,
             r.frames,
             fmt_opt(r.adds_auc, 2),
             fmt_opt(r.add_auc, 2),
             fmt_opt(r.chamfer_cm, 3),
+            fmt_opt(r.chamfer_observed_cm, 3),
             r.mean_ms,
             r.lost
         ));
     }
     if ablation {
         s.push_str(
-            "\n### Mean over sequences\n\n| configuration | sequences | ADD-S AUC | ADD AUC | CD (cm) | ms/frame |\n|---|---:|---:|---:|---:|---:|\n",
+            "\n### Mean over sequences\n\n| configuration | sequences | ADD-S AUC | ADD AUC | CD (cm) | CD obs (cm) | ms/frame |\n|---|---:|---:|---:|---:|---:|---:|\n",
         );
         for m in means(rows) {
             s.push_str(&format!(
-                "| {} | {} | {} | {} | {} | {} |\n",
+                "| {} | {} | {} | {} | {} | {} | {} |\n",
                 m.config.label(),
                 m.sequences,
                 fmt_opt(m.adds_auc, 2),
                 fmt_opt(m.add_auc, 2),
                 fmt_opt(m.chamfer_cm, 3),
+                fmt_opt(m.chamfer_observed_cm, 3),
                 fmt_opt(m.mean_ms, 1),
             ));
         }
     } else {
         s.push_str(&format!(
-            "| **mean** | | {} | {} | {} | {} | |\n",
+            "| **mean** | | {} | {} | {} | {} | {} | |\n",
             fmt_opt(mean_of(rows, |r| r.adds_auc), 2),
             fmt_opt(mean_of(rows, |r| r.add_auc), 2),
             fmt_opt(mean_of(rows, |r| r.chamfer_cm), 3),
+            fmt_opt(mean_of(rows, |r| r.chamfer_observed_cm), 3),
             fmt_opt(mean_of(rows, |r| Some(r.mean_ms)), 1),
         ));
     }
@@ -699,6 +725,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     adds_auc: None,
                     add_auc: None,
                     chamfer_cm: None,
+                    chamfer_observed_cm: None,
                     mean_ms: 0.0,
                     lost: 0,
                     splats: 0,
@@ -748,6 +775,7 @@ mod tests {
             adds_auc: Some(adds),
             add_auc: Some(adds - 5.0),
             chamfer_cm: cd,
+            chamfer_observed_cm: cd.map(|c| c * 0.5),
             mean_ms: 20.0,
             lost: 0,
             splats: 0,
@@ -763,7 +791,7 @@ mod tests {
         failed.error = Some("boom\nsecond line".into());
         let md = markdown("t", &[ok("a", 90.0), ok("b", 100.0), failed], false);
         assert!(
-            md.contains("| **mean** | | 95.00 | 90.00 | – | 20.0 | |"),
+            md.contains("| **mean** | | 95.00 | 90.00 | – | – | 20.0 | |"),
             "{md}"
         );
         assert!(md.contains("failed: boom second line"));
@@ -791,11 +819,11 @@ mod tests {
         assert!((m[1].chamfer_cm.unwrap() - 0.4).abs() < 1e-12);
         let md = markdown("t", &rows, true);
         assert!(
-            md.contains("| a | basic | 10 | 80.00 | 75.00 | 0.500 | 20.0 | 0 |"),
+            md.contains("| a | basic | 10 | 80.00 | 75.00 | 0.500 | 0.250 | 20.0 | 0 |"),
             "{md}"
         );
         assert!(
-            md.contains("| full | 2 | 93.00 | 88.00 | 0.400 | 20.0 |"),
+            md.contains("| full | 2 | 93.00 | 88.00 | 0.400 | 0.200 | 20.0 |"),
             "{md}"
         );
         assert!(md.contains("| c | full | failed: boom"), "{md}");

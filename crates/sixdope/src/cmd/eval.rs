@@ -47,9 +47,22 @@ pub struct Args {
     /// Seed of the surface sampling.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Also score the mesh with completeness over only the part of the GT surface this sequence
+    /// observed (the GT samples that face the camera and agree with its depth within 1 cm in
+    /// some frame, at the `--gt` poses; accuracy still against all of it), as BundleSDF scores
+    /// HO3D against its visible mesh.
+    #[arg(long, value_name = "SEQ", requires = "gt_mesh")]
+    pub visible_from: Option<PathBuf>,
+    /// Object of a multi-object sequence (YCB-V) for `--visible-from`.
+    #[arg(long, value_name = "NAME", requires = "visible_from")]
+    pub object: Option<String>,
+    /// Use every N-th frame of `--visible-from`.
+    #[arg(long, default_value_t = 5, value_name = "N")]
+    pub visible_stride: usize,
 }
 
-/// What `--json` prints: the pose summary, plus `chamfer_cm` when meshes were given.
+/// What `--json` prints: the pose summary, plus the Chamfer distance and its two directions when
+/// meshes were given.
 #[derive(serde::Serialize)]
 struct JsonOut<'a> {
     frames: usize,
@@ -62,6 +75,19 @@ struct JsonOut<'a> {
     adds_mean_m: f64,
     #[serde(skip_serializing_if = "Option::is_none")]
     chamfer_cm: Option<f64>,
+    /// Mean distance from GT surface samples to the reconstruction (completeness), cm.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    chamfer_gt_to_pred_cm: Option<f64>,
+    /// Mean distance from reconstruction samples to the GT surface (accuracy), cm.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    chamfer_pred_to_gt_cm: Option<f64>,
+    /// Chamfer distance with completeness over the observed part of the GT surface
+    /// (`--visible-from`), cm.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    chamfer_visible_cm: Option<f64>,
+    /// Share of the GT surface the sequence observed (`--visible-from`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    visible_fraction: Option<f64>,
 }
 
 /// Runs `sixdope eval`.
@@ -97,7 +123,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             )
         })?;
 
-    let chamfer = match (&args.gt_mesh, &args.pred_mesh) {
+    let (chamfer, visible) = match (&args.gt_mesh, &args.pred_mesh) {
         (Some(g), Some(p)) => {
             let gt_mesh = load_mesh(g)?;
             let pred_mesh = load_mesh(p)?;
@@ -109,13 +135,28 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 seed: args.seed,
                 ..ChamferOptions::default()
             };
-            let r = sixdope_eval::chamfer(&gt_mesh, &pred_mesh, &t_gt0, &t_pred0, &opts)
-                .with_context(|| {
-                    format!("Chamfer distance of {} to {}", p.display(), g.display())
-                })?;
-            Some(r)
+            let what = || format!("Chamfer distance of {} to {}", p.display(), g.display());
+            let full = sixdope_eval::chamfer(&gt_mesh, &pred_mesh, &t_gt0, &t_pred0, &opts)
+                .with_context(what)?;
+            let visible = match &args.visible_from {
+                Some(dir) => {
+                    let vis = observed_surface(&args, dir, &gt_mesh, &gt)?;
+                    let r = sixdope_eval::chamfer_observed(
+                        &gt_mesh,
+                        &vis.visible_points(),
+                        &pred_mesh,
+                        &t_gt0,
+                        &t_pred0,
+                        &opts,
+                    )
+                    .with_context(what)?;
+                    Some((r, vis.fraction()))
+                }
+                None => None,
+            };
+            (Some(full), visible)
         }
-        _ => None,
+        _ => (None, None),
     };
 
     if args.json {
@@ -129,10 +170,24 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             add_mean_m: report.add_mean_m,
             adds_mean_m: report.adds_mean_m,
             chamfer_cm: chamfer.as_ref().map(|c| c.chamfer_cm),
+            chamfer_gt_to_pred_cm: chamfer.as_ref().map(|c| c.gt_to_pred_m * 100.0),
+            chamfer_pred_to_gt_cm: chamfer.as_ref().map(|c| c.pred_to_gt_m * 100.0),
+            chamfer_visible_cm: visible.as_ref().map(|(c, _)| c.chamfer_cm),
+            visible_fraction: visible.as_ref().map(|(_, f)| *f),
         };
         println!("{}", serde_json::to_string(&out)?);
     } else {
         print_table(&args, &report, n_points, chamfer.as_ref());
+        if let Some((c, fraction)) = &visible {
+            println!(
+                "Chamfer distance {:.3} cm with completeness over the observed {:.1} % of the GT \
+                 surface ({:.3} cm; accuracy {:.3} cm, against all of it)",
+                c.chamfer_cm,
+                fraction * 100.0,
+                c.gt_to_pred_m * 100.0,
+                c.pred_to_gt_m * 100.0
+            );
+        }
     }
     Ok(())
 }
@@ -179,7 +234,90 @@ fn print_table(
             c.pred_faces_kept,
             c.pred_faces_total
         );
+        println!(
+            "  GT -> reconstruction {:.3} cm (completeness), reconstruction -> GT {:.3} cm (accuracy)",
+            c.gt_to_pred_m * 100.0,
+            c.pred_to_gt_m * 100.0
+        );
     }
+}
+
+/// The part of the GT surface that the sequence `dir` observed at the `--gt` poses.
+fn observed_surface(
+    args: &Args,
+    dir: &Path,
+    gt_mesh: &TriMesh,
+    gt: &[(String, sixdope_geom::ObjectInCamera)],
+) -> anyhow::Result<sixdope_eval::VisibleSurface> {
+    let opts = sixdope_io::OpenOptions {
+        object: args.object.clone(),
+        ..Default::default()
+    };
+    let seq = sixdope_io::open_sequence(dir, &opts)
+        .with_context(|| format!("opening {}", dir.display()))?;
+    let obs = ObservedOptions {
+        stride: args.visible_stride,
+        samples: args.mesh_samples,
+        seed: args.seed,
+        progress: !args.json,
+    };
+    observed_surface_of(seq.as_ref(), gt, gt_mesh, &obs)
+        .with_context(|| format!("visible surface from {}", dir.display()))
+}
+
+/// How [`observed_surface_of`] samples and reads the sequence.
+pub(crate) struct ObservedOptions {
+    /// Every `stride`-th frame is used.
+    pub stride: usize,
+    /// GT surface samples.
+    pub samples: usize,
+    /// Sampling seed.
+    pub seed: u64,
+    /// Show a progress bar.
+    pub progress: bool,
+}
+
+/// The part of `gt_mesh` (GT object frame) that `seq` observed at the poses `gt` (matched by
+/// stem), for [`sixdope_eval::chamfer_observed`]. Skipped frames are counted in a warning; no
+/// usable frame at all is an error.
+pub(crate) fn observed_surface_of(
+    seq: &dyn sixdope_io::Sequence,
+    gt: &[(String, sixdope_geom::ObjectInCamera)],
+    gt_mesh: &TriMesh,
+    opts: &ObservedOptions,
+) -> anyhow::Result<sixdope_eval::VisibleSurface> {
+    let by_stem: std::collections::HashMap<&str, &sixdope_geom::ObjectInCamera> =
+        gt.iter().map(|(s, p)| (s.as_str(), p)).collect();
+    let mut vis = sixdope_eval::VisibleSurface::from_mesh(gt_mesh, opts.samples, opts.seed)
+        .context("sampling the GT mesh")?;
+    let bar = if opts.progress {
+        indicatif::ProgressBar::new(0).with_message("visible surface")
+    } else {
+        indicatif::ProgressBar::hidden()
+    };
+    let skipped = vis.observe_sequence(
+        seq,
+        opts.stride,
+        |_, stem| by_stem.get(stem).map(|p| **p),
+        |done, of| {
+            bar.set_length(of as u64);
+            bar.set_position(done as u64);
+        },
+    );
+    bar.finish_and_clear();
+    if vis.views() == 0 {
+        bail!(
+            "no frame could be used ({skipped} skipped: no ground-truth pose by stem, or \
+             unreadable images)"
+        );
+    }
+    if skipped > 0 {
+        eprintln!(
+            "warning: visible surface: {skipped} of {} frames skipped (no pose or unreadable)",
+            skipped + vis.views()
+        );
+    }
+    Ok(vis)
 }
 
 /// Model points: `*.xyz` as points, anything else as a mesh sampled uniformly by area.
