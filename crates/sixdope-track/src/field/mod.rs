@@ -427,7 +427,8 @@ impl ObjectField {
                 id: k.id,
                 camera,
                 t_cam_obj: k.t_cam_obj,
-                depth: expected_depth(&r, 0.5),
+                depth: surface_depth(&r, 0.5),
+                alpha: r.alpha.map(|a| *a as f32),
                 rgb,
             });
         }
@@ -496,7 +497,8 @@ impl ObjectField {
                 id: usize::MAX - i,
                 camera: cam,
                 t_cam_obj,
-                depth: expected_depth(&rend, 0.5),
+                depth: surface_depth(&rend, 0.5),
+                alpha: rend.alpha.map(|a| *a as f32),
                 rgb,
             });
         }
@@ -519,8 +521,12 @@ pub struct RenderedKeyframe {
     pub camera: PinholeCamera,
     /// Pose `T_cam_obj`.
     pub t_cam_obj: Se3,
-    /// Rendered expected depth, metres (0 = no surface).
+    /// Rendered surface depth ([`surface_depth`]), metres (0 = no surface).
     pub depth: Image<f32>,
+    /// Rendered opacity in `[0, 1]`: near 0 only where no splat lies along the ray, so a fusion
+    /// may carve free space there (and should not where the opacity is merely below the depth's
+    /// 0.5 threshold: the field may be thin there, not empty).
+    pub alpha: Image<f32>,
     /// The keyframe's observed colour over the same image (virtual views: the rendered
     /// colour), for vertex colours.
     pub rgb: Image<[u8; 3]>,
@@ -552,6 +558,32 @@ pub fn expected_depth(r: &RenderOutput, min_alpha: f64) -> Image<f32> {
         }
     })
 }
+
+/// The depth of the first surface along each pixel's ray, for mesh fusion, where the opacity is
+/// at least `min_alpha` (else 0: no surface): the expected depth (`depth / alpha`, smooth across
+/// splats) where it agrees with the median depth (the splat that takes the opacity past 0.5)
+/// within [`SURFACE_DEPTH_AGREEMENT_M`], else the median depth. Where they disagree, a thin
+/// front lets what lies behind it show through and the expected depth blends the two surfaces,
+/// which would put a phantom surface inside the object.
+pub fn surface_depth(r: &RenderOutput, min_alpha: f64) -> Image<f32> {
+    let (w, h) = r.alpha.size();
+    Image::from_fn(w, h, |x, y| {
+        let a = r.alpha[(x, y)];
+        if a < min_alpha {
+            return 0.0;
+        }
+        let (expected, median) = (r.depth[(x, y)] / a, r.median_depth[(x, y)]);
+        if (expected - median).abs() <= SURFACE_DEPTH_AGREEMENT_M {
+            expected as f32
+        } else {
+            median as f32
+        }
+    })
+}
+
+/// Largest difference (metres) between the expected and the median depth of a pixel for which
+/// [`surface_depth`] keeps the expected one.
+pub const SURFACE_DEPTH_AGREEMENT_M: f64 = 0.003;
 
 /// Splats as `sixdope_io::gaussian_ply` data (same parametrisation: logits, log-scales, SH DC,
 /// quaternions `(w, x, y, z)`; normals are the surfel normals).

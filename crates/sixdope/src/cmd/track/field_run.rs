@@ -241,6 +241,9 @@ impl FieldRun {
 
 /// TSDF fusion of the field's rendered depth at every keyframe viewpoint (object frame), then
 /// marching cubes: the mesh of `OUT/mesh.ply`, with vertex colours from the keyframes' RGB.
+/// Rendered opacity below which a fused view says "nothing along this ray".
+const CARVE_BELOW_ALPHA: f32 = 0.05;
+
 fn fuse_mesh(field: &sixdope_track::field::ObjectField) -> anyhow::Result<sixdope_geom::TriMesh> {
     let (centre, radius) = field.bounds();
     anyhow::ensure!(
@@ -255,7 +258,9 @@ fn fuse_mesh(field: &sixdope_track::field::ObjectField) -> anyhow::Result<sixdop
     let mut views = field.keyframe_depths()?;
     views.extend(field.virtual_depths(0, 45f64.to_radians(), 0.7 * voxel)?);
     for kf in views {
-        let mask = kf.depth.map(|d| *d > 0.0);
+        // Only rays with (almost) no splat carve free space; those with some opacity but no
+        // surface depth measure nothing (carving them would cut holes through a thin field).
+        let mask = kf.alpha.map(|a| *a >= CARVE_BELOW_ALPHA);
         vol.integrate(
             &kf.depth,
             Some(&kf.rgb),
