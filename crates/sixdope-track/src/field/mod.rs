@@ -21,6 +21,8 @@ pub mod worker;
 #[cfg(test)]
 mod tests;
 
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
 use std::time::Duration;
 
 use sixdope_geom::{Image, PinholeCamera, Se3};
@@ -278,6 +280,8 @@ pub struct ObjectField {
     radius: f64,
     /// Keyframes added since the last round.
     pending: usize,
+    /// Once set, an ordinary round stops as if out of time ([`Self::set_stop_flag`]).
+    stop: Option<Arc<AtomicBool>>,
     #[cfg(test)]
     pub(crate) inject_nan_at: Option<usize>,
     /// Ground-truth poses by keyframe index, for stage-wise error prints in tests.
@@ -296,11 +300,21 @@ impl ObjectField {
             centre: sixdope_geom::Vec3::zeros(),
             radius: 0.0,
             pending: 0,
+            stop: None,
             #[cfg(test)]
             inject_nan_at: None,
             #[cfg(test)]
             debug_gt: None,
         }
+    }
+
+    /// A flag that, once set (from another thread), makes the ordinary round in progress stop as
+    /// a round out of time does: views not registered yet stay out, the joint phase ends, and
+    /// keyframes not refined yet keep their pose. [`Self::run_final_round`] ignores it (it has
+    /// its own budget). The worker sets it when the run ends, so that the end never waits for a
+    /// whole ordinary round before the final one.
+    pub fn set_stop_flag(&mut self, flag: Arc<AtomicBool>) {
+        self.stop = Some(flag);
     }
 
     /// The settings.
@@ -375,7 +389,8 @@ impl ObjectField {
     /// or divergence the round is dropped: the previous splats and poses are kept and the error
     /// says why.
     pub fn run_round(&mut self) -> Result<RoundReport, FieldError> {
-        round::run_round(self, self.config.iterations, None)
+        let stop = self.stop.clone();
+        round::run_round(self, self.config.iterations, None, stop.as_deref())
     }
 
     /// The last round of a run (on the keyframes that arrived since the previous one): as
@@ -389,7 +404,7 @@ impl ObjectField {
         } else {
             self.config.final_iterations.min(self.config.iterations)
         };
-        round::run_round(self, iters, Some(deadline))
+        round::run_round(self, iters, Some(deadline), None)
     }
 
     /// Renders the field from `camera` at pose `t_cam_obj` (optionally only `roi`).

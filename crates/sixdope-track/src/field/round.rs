@@ -2,6 +2,7 @@
 //! with MAD outlier rejection and density control, then pose refinement of every keyframe against
 //! the frozen splats. Everything runs on copies and is committed only when the round succeeds.
 
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 use rand::SeedableRng;
@@ -160,14 +161,19 @@ fn debug_errors(field: &ObjectField, stage: &str, poses: &[Se3]) {
 fn debug_errors(_: &ObjectField, _: &str, _: &[Se3]) {}
 
 /// The round itself (see [`ObjectField::run_round`]). With a `deadline`, registration, the joint
-/// phase and the pose refinement each stop when it has passed (what is left keeps its pose).
+/// phase and the pose refinement each stop when it has passed (what is left keeps its pose); a
+/// set `stop` flag counts as a passed deadline.
 pub(crate) fn run_round(
     field: &mut ObjectField,
     iterations: usize,
     deadline: Option<Instant>,
+    stop: Option<&AtomicBool>,
 ) -> Result<RoundReport, FieldError> {
     let start = Instant::now();
-    let late_now = || deadline.is_some_and(|d| Instant::now() >= d);
+    let late_now = || {
+        deadline.is_some_and(|d| Instant::now() >= d)
+            || stop.is_some_and(|s| s.load(Ordering::Relaxed))
+    };
     let cfg = field.config.clone();
     let n_kf = field.keyframes.len();
     if n_kf == 0 {

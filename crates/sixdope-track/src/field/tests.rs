@@ -439,6 +439,7 @@ fn worker_runs_rounds_and_returns_poses_without_blocking() {
             min_keyframes: 3,
             manual: false,
             threads: 2,
+            low_priority: true,
         },
     );
     for (i, p) in poses.iter().enumerate().take(3) {
@@ -727,4 +728,54 @@ fn surface_depth_keeps_the_front_surface_where_a_thin_front_shows_what_is_behind
     // Within the agreement the smooth expected depth is kept.
     r.depth[(0, 0)] = a0 * (z0 + 0.002);
     assert!((surface_depth(&r, 0.5)[(0, 0)] - 0.502).abs() < 1e-6);
+}
+
+#[test]
+fn a_set_stop_flag_ends_an_ordinary_round_early_but_not_the_final_one() {
+    use std::sync::Arc;
+    use std::sync::atomic::{AtomicBool, Ordering};
+    let gt = gt_box();
+    let poses = views();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+    let mut field = ObjectField::new(quick());
+    let stop = Arc::new(AtomicBool::new(false));
+    field.set_stop_flag(Arc::clone(&stop));
+    let mut given = Vec::new();
+    for (i, p) in poses.iter().enumerate().take(4) {
+        let mut kf = render_keyframe(&gt, i, p);
+        if i > 0 {
+            kf.t_cam_obj = perturb(p, 0.01, 3f64.to_radians(), &mut rng);
+        }
+        given.push(kf.t_cam_obj);
+        field.add_keyframe(kf).unwrap();
+    }
+    stop.store(true, Ordering::Relaxed);
+    let report = field.run_round().unwrap();
+    // Nothing was registered or trained: every view but frame 0 stays out and keeps its pose.
+    assert!(
+        report.warnings.iter().any(|w| w.contains("out of time")),
+        "{:?}",
+        report.warnings
+    );
+    let moved = |p: &Se3, q: &Se3| {
+        (p.translation - q.translation).norm() + (p.rotation - q.rotation).norm() > 1e-12
+    };
+    for (id, p) in &report.poses {
+        assert!(!moved(p, &given[*id]), "keyframe {id} moved");
+    }
+    // The final round ignores the flag: it trains and refines.
+    for (i, p) in poses.iter().enumerate().skip(4).take(2) {
+        field.add_keyframe(render_keyframe(&gt, i, p)).unwrap();
+    }
+    let last = field.run_final_round().unwrap();
+    assert!(
+        !last.warnings.iter().any(|w| w.contains("out of time")),
+        "{:?}",
+        last.warnings
+    );
+    assert!(
+        last.poses
+            .iter()
+            .any(|(id, p)| *id > 0 && *id < 4 && moved(p, &given[*id]))
+    );
 }

@@ -2,6 +2,7 @@
 //! refined keyframe poses without ever blocking; rounds start every N new keyframes or T seconds.
 //! [`FieldWorker::run_round_now`] gives the paper's synchronous mode (`--sync`).
 
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{self, Receiver, RecvTimeoutError, Sender};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
@@ -26,6 +27,11 @@ pub struct WorkerConfig {
     /// Threads of the field's own rayon pool (0: share the global pool), so that the field
     /// leaves cores to the tracker.
     pub threads: usize,
+    /// Run the field's threads at the lowest scheduling priority (niceness 19 on Linux): the
+    /// field then takes only the CPU time the tracker leaves idle, so it does not slow the
+    /// per-frame tracking on a machine with few cores; with idle cores it runs at full speed.
+    /// Where the OS refuses, the field runs at normal priority.
+    pub low_priority: bool,
 }
 
 impl Default for WorkerConfig {
@@ -36,6 +42,7 @@ impl Default for WorkerConfig {
             min_keyframes: 3,
             manual: false,
             threads: 1,
+            low_priority: true,
         }
     }
 }
@@ -75,9 +82,17 @@ enum Cmd {
 /// Handle of the field thread. Dropping it stops the thread after its current round.
 pub struct FieldWorker {
     tx: Sender<Cmd>,
+    /// Set by [`FieldWorker::finish`]: the ordinary round in progress stops early.
+    stop: Arc<AtomicBool>,
     events: Receiver<FieldEvent>,
     latest: Arc<Mutex<Arc<SplatModel>>>,
     handle: Option<JoinHandle<ObjectField>>,
+}
+
+/// Lowers the calling thread to the lowest priority of its scheduling policy (best effort: a
+/// refusal leaves it as it is, and the field is only slower to compete with the tracker).
+fn lower_priority() {
+    let _ = thread_priority::set_current_thread_priority(thread_priority::ThreadPriority::Min);
 }
 
 impl FieldWorker {
@@ -87,15 +102,27 @@ impl FieldWorker {
         let (etx, events) = mpsc::channel();
         let latest = Arc::new(Mutex::new(Arc::new(SplatModel::new())));
         let shared = Arc::clone(&latest);
+        let stop = Arc::new(AtomicBool::new(false));
+        let stop_flag = Arc::clone(&stop);
         let handle = std::thread::Builder::new()
             .name("sixdope-field".into())
             .spawn(move || {
-                let field = ObjectField::new(config);
+                let low = worker.low_priority;
+                if low {
+                    lower_priority();
+                }
+                let mut field = ObjectField::new(config);
+                field.set_stop_flag(stop_flag);
                 let pool = (worker.threads > 0)
                     .then(|| {
                         rayon::ThreadPoolBuilder::new()
                             .num_threads(worker.threads)
                             .thread_name(|i| format!("sixdope-field-{i}"))
+                            .start_handler(move |_| {
+                                if low {
+                                    lower_priority();
+                                }
+                            })
                             .build()
                             .ok()
                     })
@@ -108,6 +135,7 @@ impl FieldWorker {
             .ok();
         Self {
             tx,
+            stop,
             events,
             latest,
             handle,
@@ -184,6 +212,9 @@ impl FieldWorker {
     /// Stops the thread (after a final round on pending keyframes when `final_round`) and returns
     /// the field, e.g. to export `gaussians.ply` and the keyframe depths for `mesh.ply`.
     pub fn finish(mut self, final_round: bool) -> Result<ObjectField, FieldError> {
+        // An ordinary round in progress ends early (as if out of time); the final one has its
+        // own budget.
+        self.stop.store(true, Ordering::Relaxed);
         let _ = self.tx.send(Cmd::Finish { final_round });
         let h = self.handle.take().ok_or(FieldError::WorkerGone)?;
         h.join().map_err(|_| FieldError::WorkerGone)
