@@ -27,7 +27,7 @@ pub struct WorkerConfig {
     /// Threads of the field's own rayon pool (0: share the global pool), so that the field
     /// leaves cores to the tracker.
     pub threads: usize,
-    /// Run the field's threads at the lowest scheduling priority (niceness 19 on Linux): the
+    /// Run the field's threads at the lowest scheduling priority (`SCHED_IDLE` on Linux): the
     /// field then takes only the CPU time the tracker leaves idle, so it does not slow the
     /// per-frame tracking on a machine with few cores; with idle cores it runs at full speed.
     /// Where the OS refuses, the field runs at normal priority.
@@ -89,9 +89,29 @@ pub struct FieldWorker {
     handle: Option<JoinHandle<ObjectField>>,
 }
 
-/// Lowers the calling thread to the lowest priority of its scheduling policy (best effort: a
-/// refusal leaves it as it is, and the field is only slower to compete with the tracker).
+/// Lowers the calling thread to the lowest priority there is (best effort: a refusal leaves it as
+/// it is, and the field only competes more with the tracker). On Linux that is the `SCHED_IDLE`
+/// policy: any waking normal thread preempts it at once, so the tracker's worker threads never
+/// wait for a field time slice to end (niceness 19 alone still delays each wakeup by up to a
+/// scheduler slice); elsewhere the lowest priority of the thread's policy.
 fn lower_priority() {
+    #[cfg(any(target_os = "linux", target_os = "android"))]
+    {
+        use thread_priority::unix::{
+            NormalThreadSchedulePolicy, ThreadSchedulePolicy, set_thread_priority_and_policy,
+            thread_native_id,
+        };
+        let idle = ThreadSchedulePolicy::Normal(NormalThreadSchedulePolicy::Idle);
+        if set_thread_priority_and_policy(
+            thread_native_id(),
+            thread_priority::ThreadPriority::Min,
+            idle,
+        )
+        .is_ok()
+        {
+            return;
+        }
+    }
     let _ = thread_priority::set_current_thread_priority(thread_priority::ThreadPriority::Min);
 }
 
