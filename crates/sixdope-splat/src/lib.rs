@@ -53,13 +53,16 @@
 //! decision. `benches/raster.rs` (criterion) and `examples/raster_timing.rs` (wall and CPU time
 //! per iteration, work counts) time the two reference scenes with both kernels.
 //!
-//! Measured on the 2-core development machine (CPU time per forward + backward, both threads
-//! summed, under a load average of 11-13 from other jobs): 20k object crop 110 ms (`f64`) and
-//! 83 ms (`f32`); 100k scene 990 ms and 610 ms. The `f32` kernels spend about 100 instructions
-//! per composited pair forward and 165 backward (callgrind, 20k scene), against about 30 and 150
+//! Measured on the 2-core development machine with nothing else running (criterion,
+//! `cargo bench -p sixdope-splat --bench raster -- forward_backward`, wall time of forward +
+//! backward on two threads): 20k object crop 33.5 ms (`f64`) and 27.0 ms (`f32`, forward alone
+//! 12.6 ms); 100k scene 320 ms and 226 ms. (Under a load average of 11-13 from other jobs the
+//! CPU time per iteration was 110 / 83 ms and 990 / 610 ms.) The `f32` kernels spend about 100
+//! instructions per composited pair forward and 165 backward (callgrind, 20k scene), against
+//! about 30 and 150
 //! flops of arithmetic: the rest is lane waste (the object's row spans average 4.7 px, so about
 //! 40% of an 8-lane chunk idles), per-row and per-entry set-up (row spans, tile-local
-//! constants), and loads and stores of the per-pixel state. The goals (10 ms and 150 ms wall on two cores) need about 4x (20k) and 2x
+//! constants), and loads and stores of the per-pixel state. The goals (10 ms and 150 ms wall on two cores) need about 2.7x (20k) and 1.5x
 //! (100k) more throughput than this; a GPU backend behind the same [`Backend`] trait is the way
 //! there.
 
