@@ -440,6 +440,7 @@ fn worker_runs_rounds_and_returns_poses_without_blocking() {
             manual: false,
             threads: 2,
             low_priority: true,
+            duty: 1.0,
         },
     );
     for (i, p) in poses.iter().enumerate().take(3) {

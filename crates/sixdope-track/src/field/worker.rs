@@ -32,6 +32,13 @@ pub struct WorkerConfig {
     /// per-frame tracking on a machine with few cores; with idle cores it runs at full speed.
     /// Where the OS refuses, the field runs at normal priority.
     pub low_priority: bool,
+    /// Largest share of wall-clock time spent in ordinary rounds, in `(0, 1]`: after a round
+    /// that took `d`, the next one starts no earlier than `d * (1 / duty - 1)` later. On a
+    /// machine whose cores the tracker already keeps busy, a field that works all the time
+    /// slows every frame (the tracker's thread pool hands its idle moments to the field and
+    /// gets them back only at the next scheduler tick); 0.5 halves that for half as many
+    /// rounds. 1 runs rounds back to back. Synchronous rounds and the final round ignore it.
+    pub duty: f64,
 }
 
 impl Default for WorkerConfig {
@@ -43,6 +50,7 @@ impl Default for WorkerConfig {
             manual: false,
             threads: 1,
             low_priority: true,
+            duty: 0.5,
         }
     }
 }
@@ -277,11 +285,20 @@ fn worker_loop(
         }
         r
     };
+    let duty = if wc.duty.is_finite() && wc.duty > 0.0 {
+        wc.duty.min(1.0)
+    } else {
+        1.0
+    };
+    // No ordinary round before this (the duty cycle's rest after the previous one).
+    let mut resume_at = Instant::now();
     loop {
+        let rest = resume_at.saturating_duration_since(Instant::now());
         let wait = wc
             .round_every
             .checked_sub(last_round.elapsed())
             .unwrap_or(Duration::ZERO)
+            .max(rest)
             .max(Duration::from_millis(5));
         match rx.recv_timeout(wait) {
             Ok(Cmd::Keyframe(kf)) => {
@@ -315,8 +332,11 @@ fn worker_loop(
             continue;
         }
         let due = field.pending_keyframes() >= threshold || last_round.elapsed() >= wc.round_every;
-        if due {
-            threshold = match run(&mut field, &events, false) {
+        if due && Instant::now() >= resume_at {
+            let started = Instant::now();
+            let r = run(&mut field, &events, false);
+            resume_at = Instant::now() + started.elapsed().mul_f64(1.0 / duty - 1.0);
+            threshold = match r {
                 Ok(_) => wc.round_every_keyframes,
                 Err(_) => field.pending_keyframes() + wc.round_every_keyframes,
             };

@@ -234,6 +234,20 @@ pub struct FieldArgs {
     /// Also write the splats after every round, `OUT/rounds/gaussians_<k>.ply`.
     #[arg(long)]
     pub save_every_round: bool,
+    /// Largest share of wall-clock time the field spends in rounds while tracking, in (0, 1]
+    /// (default 0.5): lower leaves more CPU to the tracker, 1 runs rounds back to back.
+    #[arg(long, value_name = "SHARE", value_parser = parse_duty)]
+    pub field_duty: Option<f64>,
+}
+
+/// `--field-duty`: a number in (0, 1].
+fn parse_duty(s: &str) -> Result<f64, String> {
+    let v: f64 = s.parse().map_err(|_| format!("`{s}` is not a number"))?;
+    if v > 0.0 && v <= 1.0 {
+        Ok(v)
+    } else {
+        Err(format!("{v} is not in (0, 1]"))
+    }
 }
 
 impl FieldArgs {
@@ -250,6 +264,7 @@ impl FieldArgs {
             },
             worker: WorkerConfig {
                 manual: self.sync,
+                duty: self.field_duty.unwrap_or(WorkerConfig::default().duty),
                 ..WorkerConfig::default()
             },
             save_every_round: self.save_every_round,
