@@ -414,6 +414,8 @@ fn worker_runs_rounds_and_returns_poses_without_blocking() {
         quick(),
         WorkerConfig {
             manual: true,
+            // Priority is not under test; idle priority could starve beside parallel tests.
+            low_priority: false,
             ..WorkerConfig::default()
         },
     );
@@ -439,7 +441,7 @@ fn worker_runs_rounds_and_returns_poses_without_blocking() {
             min_keyframes: 3,
             manual: false,
             threads: 2,
-            low_priority: true,
+            low_priority: false,
             duty: 1.0,
         },
     );

@@ -84,7 +84,8 @@ enum Cmd {
     Keyframe(Box<KeyframeInput>),
     SetPose(usize, Se3),
     RunNow(Sender<Result<RoundReport, String>>),
-    Finish { final_round: bool },
+    /// Stop after the ordinary round in progress (cut short) and hand the field back.
+    Finish,
 }
 
 /// Handle of the field thread. Dropping it stops the thread after its current round.
@@ -237,15 +238,28 @@ impl FieldWorker {
         render_model(&self.snapshot(), camera, t_cam_obj, roi)
     }
 
-    /// Stops the thread (after a final round on pending keyframes when `final_round`) and returns
-    /// the field, e.g. to export `gaussians.ply` and the keyframe depths for `mesh.ply`.
+    /// Stops the thread (the ordinary round in progress ends early, as if out of time) and
+    /// returns the field, after a final round on the keyframes that arrived since the last round
+    /// when `final_round` ([`ObjectField::run_final_round`], within its wall-clock budget), e.g.
+    /// to export `gaussians.ply` and the keyframe depths for `mesh.ply`. The final round runs on
+    /// the calling thread, at its priority and with the global thread pool: the tracking is over,
+    /// so it gets the whole machine instead of the field's idle-priority thread.
     pub fn finish(mut self, final_round: bool) -> Result<ObjectField, FieldError> {
-        // An ordinary round in progress ends early (as if out of time); the final one has its
-        // own budget.
         self.stop.store(true, Ordering::Relaxed);
-        let _ = self.tx.send(Cmd::Finish { final_round });
+        let _ = self.tx.send(Cmd::Finish);
         let h = self.handle.take().ok_or(FieldError::WorkerGone)?;
-        h.join().map_err(|_| FieldError::WorkerGone)
+        let mut field = h.join().map_err(|_| FieldError::WorkerGone)?;
+        if final_round && field.pending_keyframes() > 0 {
+            match field.run_final_round() {
+                Ok(_) => {
+                    if let Ok(mut g) = self.latest.lock() {
+                        *g = Arc::new(field.model().clone());
+                    }
+                }
+                Err(e) => eprintln!("warning: object field final round dropped: {e}"),
+            }
+        }
+        Ok(field)
     }
 }
 
@@ -259,12 +273,8 @@ fn worker_loop(
     let mut last_round = Instant::now();
     // After a dropped round, wait for N more keyframes (or T) before trying again.
     let mut threshold = wc.round_every_keyframes;
-    let run = |field: &mut ObjectField, events: &Sender<FieldEvent>, last: bool| {
-        let r = if last {
-            field.run_final_round()
-        } else {
-            field.run_round()
-        };
+    let run = |field: &mut ObjectField, events: &Sender<FieldEvent>| {
+        let r = field.run_round();
         match &r {
             Ok(report) => {
                 let model = Arc::new(field.model().clone());
@@ -315,16 +325,11 @@ fn worker_loop(
                 field.set_keyframe_pose(id, p);
             }
             Ok(Cmd::RunNow(reply)) => {
-                let r = run(&mut field, &events, false);
+                let r = run(&mut field, &events);
                 last_round = Instant::now();
                 let _ = reply.send(r.map_err(|e| e.to_string()));
             }
-            Ok(Cmd::Finish { final_round }) => {
-                if final_round && field.pending_keyframes() > 0 {
-                    let _ = run(&mut field, &events, true);
-                }
-                return field;
-            }
+            Ok(Cmd::Finish) => return field,
             Err(RecvTimeoutError::Timeout) => {}
             Err(RecvTimeoutError::Disconnected) => return field,
         }
@@ -334,7 +339,7 @@ fn worker_loop(
         let due = field.pending_keyframes() >= threshold || last_round.elapsed() >= wc.round_every;
         if due && Instant::now() >= resume_at {
             let started = Instant::now();
-            let r = run(&mut field, &events, false);
+            let r = run(&mut field, &events);
             resume_at = Instant::now() + started.elapsed().mul_f64(1.0 / duty - 1.0);
             threshold = match r {
                 Ok(_) => wc.round_every_keyframes,
