@@ -32,6 +32,21 @@ pub struct RenderOutput {
     pub distortion: Image<f64>,
 }
 
+impl RenderOutput {
+    /// A `width x height` render with nothing drawn (every output zero): what a renderer starts
+    /// from, or a hand-made fixture.
+    pub fn zeros(width: usize, height: usize) -> Self {
+        Self {
+            color: Image::filled(width, height, [0.0; 3]),
+            alpha: Image::filled(width, height, 0.0),
+            depth: Image::filled(width, height, 0.0),
+            normal: Image::filled(width, height, [0.0; 3]),
+            median_depth: Image::filled(width, height, 0.0),
+            distortion: Image::filled(width, height, 0.0),
+        }
+    }
+}
+
 /// Upstream gradients `dL/d(output)` for every output of a render (same sizes). Outputs a loss
 /// does not use stay zero.
 #[derive(Debug, Clone, PartialEq)]
@@ -214,71 +229,39 @@ impl CpuSaved {
     }
 }
 
-impl Backend for CpuBackend {
-    type Saved = CpuSaved;
+/// The three CPU backend types run the same code and differ only in the kernel precision they
+/// pass on (`$precision`, an expression of `$self`).
+macro_rules! cpu_backend {
+    ($ty:ty, |$self:ident| $precision:expr) => {
+        impl Backend for $ty {
+            type Saved = CpuSaved;
 
-    fn forward(
-        &self,
-        model: &SplatModel,
-        camera: &RenderCamera,
-    ) -> Result<Rendered<CpuSaved>, SplatError> {
-        cpu_forward(Precision::F64, model, camera)
-    }
+            fn forward(
+                &self,
+                model: &SplatModel,
+                camera: &RenderCamera,
+            ) -> Result<Rendered<CpuSaved>, SplatError> {
+                let $self = self;
+                cpu_forward($precision, model, camera)
+            }
 
-    fn backward(
-        &self,
-        model: &SplatModel,
-        camera: &RenderCamera,
-        rendered: &Rendered<CpuSaved>,
-        grads: &OutputGrads,
-    ) -> Result<Gradients, SplatError> {
-        cpu_backward(Precision::F64, model, camera, rendered, grads)
-    }
+            fn backward(
+                &self,
+                model: &SplatModel,
+                camera: &RenderCamera,
+                rendered: &Rendered<CpuSaved>,
+                grads: &OutputGrads,
+            ) -> Result<Gradients, SplatError> {
+                let $self = self;
+                cpu_backward($precision, model, camera, rendered, grads)
+            }
+        }
+    };
 }
 
-impl Backend for CpuBackendF32 {
-    type Saved = CpuSaved;
-
-    fn forward(
-        &self,
-        model: &SplatModel,
-        camera: &RenderCamera,
-    ) -> Result<Rendered<CpuSaved>, SplatError> {
-        cpu_forward(Precision::F32, model, camera)
-    }
-
-    fn backward(
-        &self,
-        model: &SplatModel,
-        camera: &RenderCamera,
-        rendered: &Rendered<CpuSaved>,
-        grads: &OutputGrads,
-    ) -> Result<Gradients, SplatError> {
-        cpu_backward(Precision::F32, model, camera, rendered, grads)
-    }
-}
-
-impl Backend for CpuBackendWith {
-    type Saved = CpuSaved;
-
-    fn forward(
-        &self,
-        model: &SplatModel,
-        camera: &RenderCamera,
-    ) -> Result<Rendered<CpuSaved>, SplatError> {
-        cpu_forward(self.precision, model, camera)
-    }
-
-    fn backward(
-        &self,
-        model: &SplatModel,
-        camera: &RenderCamera,
-        rendered: &Rendered<CpuSaved>,
-        grads: &OutputGrads,
-    ) -> Result<Gradients, SplatError> {
-        cpu_backward(self.precision, model, camera, rendered, grads)
-    }
-}
+cpu_backend!(CpuBackend, |_b| Precision::F64);
+cpu_backend!(CpuBackendF32, |_b| Precision::F32);
+cpu_backend!(CpuBackendWith, |b| b.precision);
 
 fn cpu_forward(
     precision: Precision,

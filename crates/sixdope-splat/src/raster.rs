@@ -85,6 +85,24 @@ impl Tiles {
             (y0 + TILE).min(self.height),
         )
     }
+
+    /// `f(list, (x0, y0, x1, y1))` for every tile (its depth-sorted list and pixel rectangle), in
+    /// parallel over tiles (rayon), results in tile order: how every per-tile pass is run.
+    pub(crate) fn par_map<T, F>(&self, f: F) -> Vec<T>
+    where
+        T: Send,
+        F: Fn(&[u32], (usize, usize, usize, usize)) -> T + Sync + Send,
+    {
+        (0..self.n_tiles())
+            .into_par_iter()
+            .map(|t| {
+                f(
+                    &self.entries[self.offsets[t]..self.offsets[t + 1]],
+                    self.rect(t),
+                )
+            })
+            .collect()
+    }
 }
 
 fn tile_range(p: &Projected) -> (usize, usize, usize, usize) {
@@ -115,8 +133,9 @@ struct Hit {
     z: f64,
 }
 
+/// `a x b`.
 #[inline(always)]
-fn cross(a: &[f64; 3], b: &[f64; 3]) -> [f64; 3] {
+pub(crate) fn cross(a: &[f64; 3], b: &[f64; 3]) -> [f64; 3] {
     [
         a[1] * b[2] - a[2] * b[1],
         a[2] * b[0] - a[0] * b[2],
@@ -326,14 +345,7 @@ pub(crate) fn clip(
 
 /// Forward pass of all tiles; returns per-tile pixel results (row-major within the tile).
 pub(crate) fn forward(proj: &[Projected], tiles: &Tiles) -> Vec<Vec<PixelOut>> {
-    (0..tiles.n_tiles())
-        .into_par_iter()
-        .map(|t| {
-            let (x0, y0, x1, y1) = tiles.rect(t);
-            let list = &tiles.entries[tiles.offsets[t]..tiles.offsets[t + 1]];
-            forward_tile(proj, list, x0, y0, x1, y1)
-        })
-        .collect()
+    tiles.par_map(|list, (x0, y0, x1, y1)| forward_tile(proj, list, x0, y0, x1, y1))
 }
 
 /// Row stride of the per-tile structure-of-arrays buffers: a tile row plus room for a
@@ -600,14 +612,7 @@ pub(crate) fn backward<F>(proj: &[Projected], tiles: &Tiles, pix: F) -> Vec<Vec<
 where
     F: Fn(usize, usize) -> (PixelOut, PixelGrad) + Sync,
 {
-    (0..tiles.n_tiles())
-        .into_par_iter()
-        .map(|t| {
-            let (x0, y0, x1, y1) = tiles.rect(t);
-            let list = &tiles.entries[tiles.offsets[t]..tiles.offsets[t + 1]];
-            backward_tile(proj, list, x0, y0, x1, y1, &pix)
-        })
-        .collect()
+    tiles.par_map(|list, (x0, y0, x1, y1)| backward_tile(proj, list, x0, y0, x1, y1, &pix))
 }
 
 #[inline(always)]

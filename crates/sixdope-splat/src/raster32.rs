@@ -30,11 +30,10 @@
 //! The forward and backward passes evaluate a splat at a pixel with the same function, so they
 //! agree bit for bit on every cut-off decision.
 
-use rayon::prelude::*;
 use wide::{bytemuck, f32x8, f64x4, i32x8};
 
 use crate::project::{ProjGrad, Projected};
-use crate::raster::{PixelGrad, PixelOut, Tiles, clip};
+use crate::raster::{PixelGrad, PixelOut, Tiles, clip, cross};
 use crate::{MAX_ALPHA, MIN_ALPHA, MIN_TRANSMITTANCE, TILE};
 
 /// Pixels per vector.
@@ -46,15 +45,6 @@ pub(crate) const MAX_LIST: usize = 1 << 24;
 #[inline(always)]
 fn v(x: f32) -> f32x8 {
     f32x8::splat(x)
-}
-
-#[inline(always)]
-fn cross(a: &[f64; 3], b: &[f64; 3]) -> [f64; 3] {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
 }
 
 /// A splat's constants in the frame of one tile, as vectors.
@@ -229,6 +219,9 @@ fn local_x(cx: usize) -> f32 {
     cx as f32 + 0.5 - (TILE / 2) as f32
 }
 
+/// Per tile row `(lo, hi)`: the inclusive tile columns a splat reaches (`lo > hi`: none).
+type Spans = [(u8, u8); TILE];
+
 /// Row spans of splat `s` over the rows `ya..=yb` of the tile at `(x0, y0)`, clipped to the
 /// columns `[xa, xb]`: for row `y`, entry `y - y0` holds the tile columns `(lo, hi)` (inclusive;
 /// `lo > hi` when empty) where the splat can reach alpha 1/255, the hull of the chords of the
@@ -240,7 +233,7 @@ pub(crate) fn spans(
     x0: usize,
     y0: usize,
     (xa, xb, ya, yb): (usize, usize, usize, usize),
-) -> [(u8, u8); TILE] {
+) -> Spans {
     let (la, lb) = ((xa - x0) as u8, (xb - x0) as u8);
     let mut out = [(1u8, 0u8); TILE];
     let Some(q) = s.conic else {
@@ -290,16 +283,29 @@ pub(crate) fn spans(
     out
 }
 
+/// The set-up of one tile entry, shared by the forward and backward passes (so both skip the
+/// same entries): the first and last tile-image rows `ya..=yb` of the splat's box, its row spans
+/// and its tile-local constants; `None` when its footprint misses the tile (the box may touch the
+/// tile while the footprint does not).
+#[inline(always)]
+fn entry(
+    s: &Projected,
+    x0: usize,
+    y0: usize,
+    x1: usize,
+    y1: usize,
+) -> Option<(usize, usize, Spans, Local)> {
+    let (xa, xb, ya, yb) = clip(s, x0, y0, x1, y1)?;
+    let sp = spans(s, x0, y0, (xa, xb, ya, yb));
+    if sp.iter().all(|&(lo, hi)| lo > hi) {
+        return None;
+    }
+    Some((ya, yb, sp, local(s, x0, y0)))
+}
+
 /// Forward pass of all tiles; returns per-tile pixel results (row-major within the tile).
 pub(crate) fn forward(proj: &[Projected], tiles: &Tiles) -> Vec<Vec<PixelOut>> {
-    (0..tiles.n_tiles())
-        .into_par_iter()
-        .map(|t| {
-            let (x0, y0, x1, y1) = tiles.rect(t);
-            let list = &tiles.entries[tiles.offsets[t]..tiles.offsets[t + 1]];
-            forward_tile(proj, list, x0, y0, x1, y1)
-        })
-        .collect()
+    tiles.par_map(|list, (x0, y0, x1, y1)| forward_tile(proj, list, x0, y0, x1, y1))
 }
 
 /// Splat-major loop over one tile, splats in depth order, each over its row spans in chunks of
@@ -333,16 +339,9 @@ fn forward_tile(
         if remaining == 0 {
             break;
         }
-        let s = &proj[e as usize];
-        let Some((xa, xb, ya, yb)) = clip(s, x0, y0, x1, y1) else {
+        let Some((ya, yb, sp, l)) = entry(&proj[e as usize], x0, y0, x1, y1) else {
             continue;
         };
-        let sp = spans(s, x0, y0, (xa, xb, ya, yb));
-        if sp.iter().all(|&(lo, hi)| lo > hi) {
-            // The box touches the tile but the footprint does not.
-            continue;
-        }
-        let l = local(s, x0, y0);
         let jf = v(j as f32);
         for (ry, &(xl, xh)) in sp.iter().enumerate().take(yb - y0 + 1).skip(ya - y0) {
             let (xl, xh) = (xl as usize, xh as usize);
@@ -430,14 +429,7 @@ pub(crate) fn backward<F>(proj: &[Projected], tiles: &Tiles, pix: F) -> Vec<Vec<
 where
     F: Fn(usize, usize) -> (PixelOut, PixelGrad) + Sync,
 {
-    (0..tiles.n_tiles())
-        .into_par_iter()
-        .map(|t| {
-            let (x0, y0, x1, y1) = tiles.rect(t);
-            let list = &tiles.entries[tiles.offsets[t]..tiles.offsets[t + 1]];
-            backward_tile(proj, list, x0, y0, x1, y1, &pix)
-        })
-        .collect()
+    tiles.par_map(|list, (x0, y0, x1, y1)| backward_tile(proj, list, x0, y0, x1, y1, &pix))
 }
 
 /// Per-pixel constants of the backward pass over one tile (forward outputs and upstream
@@ -531,14 +523,9 @@ where
     let n = max_count.min(list.len());
     for j in (0..n).rev() {
         let s = &proj[list[j] as usize];
-        let Some((xa, xb, ya, yb)) = clip(s, x0, y0, x1, y1) else {
+        let Some((ya, yb, sp, l)) = entry(s, x0, y0, x1, y1) else {
             continue;
         };
-        let sp = spans(s, x0, y0, (xa, xb, ya, yb));
-        if sp.iter().all(|&(lo, hi)| lo > hi) {
-            continue;
-        }
-        let l = local(s, x0, y0);
         let jf = v(j as f32);
         let mut a_color = [zero; 3];
         let mut a_normal = [zero; 3];

@@ -6,7 +6,7 @@
 use nalgebra::{Matrix3, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use sixdope_geom::{Image, PinholeCamera, Se3, Vec6};
+use sixdope_geom::{PinholeCamera, Se3, Vec6};
 use sixdope_splat::model::{Splat, matrix_to_quat};
 use sixdope_splat::{RenderCamera, RenderOutput, SplatModel};
 
@@ -78,14 +78,7 @@ pub fn brute_force(model: &SplatModel, camera: &RenderCamera) -> RenderOutput {
         ));
     }
     splats.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
-    let mut out = RenderOutput {
-        color: Image::filled(w, h, [0.0; 3]),
-        alpha: Image::filled(w, h, 0.0),
-        depth: Image::filled(w, h, 0.0),
-        normal: Image::filled(w, h, [0.0; 3]),
-        median_depth: Image::filled(w, h, 0.0),
-        distortion: Image::filled(w, h, 0.0),
-    };
+    let mut out = RenderOutput::zeros(w, h);
     for y in 0..h {
         for x in 0..w {
             let p = [x as f64 + 0.5, y as f64 + 0.5];

@@ -307,15 +307,7 @@ mod tests {
     fn random_case(w: usize, h: usize, seed: u64) -> (RenderOutput, Target) {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
         let mut r = |a: f64, b: f64| rng.random_range(a..b);
-        let alpha = Image::from_fn(w, h, |_, _| 0.0);
-        let mut out = RenderOutput {
-            color: Image::filled(w, h, [0.0; 3]),
-            alpha,
-            depth: Image::filled(w, h, 0.0),
-            normal: Image::filled(w, h, [0.0; 3]),
-            median_depth: Image::filled(w, h, 0.0),
-            distortion: Image::filled(w, h, 0.0),
-        };
+        let mut out = RenderOutput::zeros(w, h);
         let mut target = Target {
             color: Image::filled(w, h, [0.0; 3]),
             depth: Image::filled(w, h, 0.0),

@@ -700,14 +700,7 @@ fn surface_depth_keeps_the_front_surface_where_a_thin_front_shows_what_is_behind
     // 0.50 m of opacity 0.6 over a back one at 0.56 m: the expected depth blends them to
     // 0.524 m, the median is the front. Pixel 2: too transparent to be a surface.
     let (w, h) = (3, 1);
-    let mut r = RenderOutput {
-        color: Image::filled(w, h, [0.0; 3]),
-        alpha: Image::filled(w, h, 0.0),
-        depth: Image::filled(w, h, 0.0),
-        normal: Image::filled(w, h, [0.0; 3]),
-        median_depth: Image::filled(w, h, 0.0),
-        distortion: Image::filled(w, h, 0.0),
-    };
+    let mut r = RenderOutput::zeros(w, h);
     let (a0, z0) = (0.99, 0.50);
     r.alpha[(0, 0)] = a0;
     r.depth[(0, 0)] = a0 * z0;
