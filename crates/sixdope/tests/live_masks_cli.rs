@@ -6,13 +6,12 @@
 #![allow(clippy::unwrap_used)] // test helpers: a failure should panic with its message
 
 use std::path::Path;
-use std::process::Command;
 
 use sixdope_geom::Image;
 use sixdope_synth::{ModelSpec, SynthConfig};
 
 mod common;
-use common::{Run, adds_auc, exe, stems, synth};
+use common::{Run, adds_auc, demo, stems, synth, track_mustard0};
 
 /// A folder holding only the first frame's mask of `seq` (as `masks_first_frame` on mustard0).
 fn first_mask_dir(seq: &Path, dir: &Path) -> String {
@@ -250,25 +249,10 @@ fn first_mask_only_survives_a_full_occlusion() {
 #[test]
 #[ignore]
 fn mustard0_first_mask_only_meets_the_live_targets() {
-    let Ok(data) = std::env::var("SIXDOPE_DATA") else {
-        eprintln!("skipping: SIXDOPE_DATA is not set");
+    let tmp = tempfile::tempdir().unwrap();
+    let Some(r) = track_mustard0(track, tmp.path(), &["--masks", "masks_first_frame"]) else {
         return;
     };
-    let d = Path::new(&data);
-    let tmp = tempfile::tempdir().unwrap();
-    let model = d.join("models/006_mustard_bottle/points.xyz");
-    let r = track(
-        &d.join("mustard0"),
-        tmp.path(),
-        &[
-            "--masks",
-            "masks_first_frame",
-            "--poses",
-            "poses_foundationpose",
-            "--eval",
-            model.to_str().unwrap(),
-        ],
-    );
     assert!(r.ok, "{}\n{}", r.stdout, r.stderr);
     let adds = r.summary["adds_auc"].as_f64().unwrap();
     let add = r.summary["add_auc"].as_f64().unwrap();
@@ -282,9 +266,9 @@ fn mustard0_first_mask_only_meets_the_live_targets() {
 fn demo_first_mask_only_scores_against_the_exact_masks() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("demo");
-    let o = Command::new(exe())
-        .args([
-            "demo",
+    let o = demo(
+        &out,
+        &[
             "--quiet",
             "--no-field",
             "--no-report",
@@ -293,11 +277,8 @@ fn demo_first_mask_only_scores_against_the_exact_masks() {
             "20",
             "--width",
             "320",
-            "--out",
-        ])
-        .arg(&out)
-        .output()
-        .unwrap();
+        ],
+    );
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(
         o.status.success(),

@@ -4,12 +4,8 @@
 
 #![allow(clippy::unwrap_used)] // test helpers: a failure should panic with its message
 
-use std::path::PathBuf;
-use std::process::Command;
-
-fn exe() -> PathBuf {
-    PathBuf::from(env!("CARGO_BIN_EXE_sixdope"))
-}
+mod common;
+use common::demo;
 
 /// The text of the `<td>` right after the `<th>` named `header`.
 fn cell_after<'a>(html: &'a str, header: &str) -> &'a str {
@@ -28,12 +24,7 @@ fn cell_after<'a>(html: &'a str, header: &str) -> &'a str {
 fn demo_report_shows_thumbnails_charts_and_the_summary_metrics() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("demo");
-    let o = Command::new(exe())
-        .args(["demo", "--frames", "20", "--width", "320", "--quiet"])
-        .arg("--out")
-        .arg(&out)
-        .output()
-        .unwrap();
+    let o = demo(&out, &["--frames", "20", "--width", "320", "--quiet"]);
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(
         o.status.success(),
@@ -123,20 +114,10 @@ fn no_field_report_notes_the_missing_model() {
     // A model left by an earlier run into the same folder is not this run's.
     std::fs::create_dir_all(&out).unwrap();
     std::fs::write(out.join("mesh.ply"), "stale").unwrap();
-    let o = Command::new(exe())
-        .args([
-            "demo",
-            "--frames",
-            "5",
-            "--width",
-            "240",
-            "--quiet",
-            "--no-field",
-        ])
-        .arg("--out")
-        .arg(&out)
-        .output()
-        .unwrap();
+    let o = demo(
+        &out,
+        &["--frames", "5", "--width", "240", "--quiet", "--no-field"],
+    );
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     assert!(!out.join("gaussians.ply").exists());
     let html = std::fs::read_to_string(out.join("report.html")).unwrap();
@@ -151,20 +132,10 @@ fn no_field_report_notes_the_missing_model() {
 fn no_report_flag_writes_no_report() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("demo");
-    let o = Command::new(exe())
-        .args([
-            "demo",
-            "--frames",
-            "5",
-            "--width",
-            "240",
-            "--quiet",
-            "--no-report",
-        ])
-        .arg("--out")
-        .arg(&out)
-        .output()
-        .unwrap();
+    let o = demo(
+        &out,
+        &["--frames", "5", "--width", "240", "--quiet", "--no-report"],
+    );
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     assert!(out.join("summary.json").is_file());
     assert!(!out.join("report.html").exists());

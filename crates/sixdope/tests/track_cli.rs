@@ -5,13 +5,12 @@
 
 #![allow(clippy::unwrap_used)] // test helpers: a failure should panic with its message
 
-use std::path::Path;
 use std::process::Command;
 
 use sixdope_geom::Image;
 
 mod common;
-use common::{adds_auc, exe, stems, synth, track};
+use common::{adds_auc, demo, exe, shared_data, stems, synth, track, track_mustard0};
 
 #[test]
 fn tracks_a_synthetic_box_and_writes_every_output() {
@@ -179,13 +178,7 @@ fn bad_arguments_give_clear_errors() {
 fn demo_runs_with_no_files() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("demo");
-    let o = Command::new(exe())
-        .args([
-            "demo", "--quiet", "--frames", "20", "--width", "320", "--out",
-        ])
-        .arg(&out)
-        .output()
-        .unwrap();
+    let o = demo(&out, &["--quiet", "--frames", "20", "--width", "320"]);
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(
         o.status.success(),
@@ -201,11 +194,10 @@ fn demo_runs_with_no_files() {
 /// Real data (skipped without `SIXDOPE_DATA`): the YCB-Video clip 0001, cracker box, 20 frames.
 #[test]
 fn ycbv_0001_cracker_box_is_tracked_accurately() {
-    let Ok(data) = std::env::var("SIXDOPE_DATA") else {
-        eprintln!("skipping: SIXDOPE_DATA is not set");
+    let Some(data) = shared_data() else {
         return;
     };
-    let seq = Path::new(&data).join("ycbv/0001");
+    let seq = data.join("ycbv/0001");
     if !seq.is_dir() {
         eprintln!("skipping: {} is missing", seq.display());
         return;
@@ -221,23 +213,10 @@ fn ycbv_0001_cracker_box_is_tracked_accurately() {
 #[test]
 #[ignore]
 fn mustard0_meets_the_accuracy_targets() {
-    let Ok(data) = std::env::var("SIXDOPE_DATA") else {
-        eprintln!("skipping: SIXDOPE_DATA is not set");
+    let tmp = tempfile::tempdir().unwrap();
+    let Some(r) = track_mustard0(track, tmp.path(), &[]) else {
         return;
     };
-    let d = Path::new(&data);
-    let tmp = tempfile::tempdir().unwrap();
-    let model = d.join("models/006_mustard_bottle/points.xyz");
-    let r = track(
-        &d.join("mustard0"),
-        tmp.path(),
-        &[
-            "--poses",
-            "poses_foundationpose",
-            "--eval",
-            model.to_str().unwrap(),
-        ],
-    );
     assert!(r.ok, "{}\n{}", r.stdout, r.stderr);
     let add_line = r
         .stdout

@@ -1,6 +1,6 @@
-//! Helpers shared by the CLI tests that track synthetic sequences (`track_cli.rs`,
-//! `live_masks_cli.rs`): the binary, a small synthetic sequence, folder stems and a `track` run
-//! with its log and summary read back.
+//! Helpers shared by the CLI tests (`track_cli.rs`, `live_masks_cli.rs`, `report_cli.rs`): the
+//! binary, a small synthetic sequence, folder stems, `demo` and `track` runs (the latter with its
+//! log and summary read back), and the shared-data mustard0 run.
 
 #![allow(clippy::unwrap_used, dead_code)] // test helpers; not every test file uses every one
 
@@ -12,6 +12,17 @@ use sixdope_synth::{ModelSpec, NoiseLevel, SynthConfig};
 /// The `sixdope` binary under test.
 pub fn exe() -> PathBuf {
     PathBuf::from(env!("CARGO_BIN_EXE_sixdope"))
+}
+
+/// `sixdope demo ARGS... --out OUT`, its output captured.
+pub fn demo(out: &Path, args: &[&str]) -> std::process::Output {
+    Command::new(exe())
+        .arg("demo")
+        .args(args)
+        .arg("--out")
+        .arg(out)
+        .output()
+        .unwrap()
 }
 
 /// A small 320x240 textured box sequence with ground truth, masks and `points.xyz`.
@@ -90,6 +101,37 @@ pub fn track(seq: &Path, out: &Path, extra: &[&str]) -> Run {
         log,
         summary,
     }
+}
+
+/// The shared data folder (`SIXDOPE_DATA`), or `None` after printing why the calling test skips.
+pub fn shared_data() -> Option<PathBuf> {
+    match std::env::var_os("SIXDOPE_DATA") {
+        Some(d) => Some(PathBuf::from(d)),
+        None => {
+            eprintln!("skipping: SIXDOPE_DATA is not set");
+            None
+        }
+    }
+}
+
+/// `run(mustard0, out, --poses poses_foundationpose --eval <mustard model> EXTRA...)`: the
+/// real-data run scored against FoundationPose's poses; `None` (skipped) without
+/// `SIXDOPE_DATA`. `run` is the test file's way of calling `sixdope track` (e.g. [`track`]).
+pub fn track_mustard0(
+    run: impl Fn(&Path, &Path, &[&str]) -> Run,
+    out: &Path,
+    extra: &[&str],
+) -> Option<Run> {
+    let d = shared_data()?;
+    let model = d.join("models/006_mustard_bottle/points.xyz");
+    let mut args = vec![
+        "--poses",
+        "poses_foundationpose",
+        "--eval",
+        model.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    Some(run(&d.join("mustard0"), out, &args))
 }
 
 /// The ADD-S AUC of the `ADD-S AUC ...` line a run printed.
