@@ -571,30 +571,35 @@ fn pieces(
                 if x == x0 || y == y0 || x + 1 == x1 || y + 1 == y1 {
                     border = true;
                 }
-                let mut visit = |xq: usize, yq: usize| {
+                for (xq, yq) in neighbours4(x, y, (x0, y0, x1, y1)) {
                     let j = (yq - y0) * bw + xq - x0;
                     if mask[yq * w + xq] == value && !seen[j] {
                         seen[j] = true;
                         stack.push((xq, yq));
                     }
-                };
-                if x > x0 {
-                    visit(x - 1, y);
-                }
-                if x + 1 < x1 {
-                    visit(x + 1, y);
-                }
-                if y > y0 {
-                    visit(x, y - 1);
-                }
-                if y + 1 < y1 {
-                    visit(x, y + 1);
                 }
             }
             out.push((px, border));
         }
     }
     out
+}
+
+/// The 4-neighbours of pixel `(x, y)` inside the rectangle `[x0, x1) x [y0, y1)` (left, right,
+/// up, down).
+fn neighbours4(
+    x: usize,
+    y: usize,
+    (x0, y0, x1, y1): (usize, usize, usize, usize),
+) -> impl Iterator<Item = (usize, usize)> {
+    [
+        (x > x0).then(|| (x - 1, y)),
+        (x + 1 < x1).then_some((x + 1, y)),
+        (y > y0).then(|| (x, y - 1)),
+        (y + 1 < y1).then_some((x, y + 1)),
+    ]
+    .into_iter()
+    .flatten()
 }
 
 /// Fills the enclosed holes (non-mask pieces not touching `rect`'s border) of at most
@@ -831,7 +836,7 @@ pub fn mask_from_box(
     while let Some((x, y)) = queue.pop_front() {
         let zp = f64::from(z[y * w + x]);
         let step = cfg.step + cfg.step_rel * zp;
-        let mut visit = |nx: usize, ny: usize| {
+        for (nx, ny) in neighbours4(x, y, (x0, y0, x1, y1)) {
             let i = ny * w + nx;
             if !mask[i] && usable(nx, ny) {
                 let zq = f64::from(z[i]);
@@ -840,18 +845,6 @@ pub fn mask_from_box(
                     queue.push_back((nx, ny));
                 }
             }
-        };
-        if x > x0 {
-            visit(x - 1, y);
-        }
-        if x + 1 < x1 {
-            visit(x + 1, y);
-        }
-        if y > y0 {
-            visit(x, y - 1);
-        }
-        if y + 1 < y1 {
-            visit(x, y + 1);
         }
     }
 
