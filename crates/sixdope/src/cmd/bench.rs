@@ -382,14 +382,16 @@ fn read_mesh(p: &Path) -> anyhow::Result<TriMesh> {
 /// Chamfer distances (cm) of `OUT/mesh.ply` (tracker's object frame) to the GT mesh (GT object
 /// frame), aligned through the poses of the first frame with both a GT and a tracked pose, as
 /// `sixdope eval --gt-mesh --pred-mesh` does: against the whole GT surface, and with
-/// completeness over the part the sequence observed (`observed` reopens the sequence for that,
-/// as `--visible-from` does). `Ok(None)` when there is nothing to compare.
+/// completeness over the part the sequence observed (`observed`, found by reopening the sequence
+/// with `reopen` as `--visible-from` does, once per suite entry: every configuration shares it).
+/// `Ok(None)` when there is nothing to compare.
 fn chamfer_of_run(
     out: &Path,
     gt_mesh: Option<&TriMesh>,
     gt: &[(String, sixdope_geom::ObjectInCamera)],
     poses: &[(String, sixdope_geom::ObjectInCamera)],
-    observed: impl FnOnce() -> anyhow::Result<Box<dyn Sequence>>,
+    observed: &mut Option<Vec<Vec3>>,
+    reopen: impl FnOnce() -> anyhow::Result<Box<dyn Sequence>>,
 ) -> anyhow::Result<Option<(f64, f64)>> {
     let pred_path = out.join("mesh.ply");
     let Some(gt_mesh) = gt_mesh else {
@@ -405,18 +407,23 @@ fn chamfer_of_run(
     let what = || format!("Chamfer distance of {}", pred_path.display());
     let opts = sixdope_eval::ChamferOptions::default();
     let full = sixdope_eval::chamfer(gt_mesh, &pm, &gt0, &pred0, &opts).with_context(what)?;
-    let seq = observed()?;
-    let obs = super::eval::ObservedOptions {
-        stride: 5,
-        samples: opts.n_samples,
-        seed: opts.seed,
-        progress: false,
+    let seen = match observed {
+        Some(points) => points,
+        None => {
+            let seq = reopen()?;
+            let obs = super::eval::ObservedOptions {
+                stride: 5,
+                samples: opts.n_samples,
+                seed: opts.seed,
+                progress: false,
+            };
+            let vis = super::eval::observed_surface_of(seq.as_ref(), gt, gt_mesh, &obs)?;
+            observed.insert(vis.visible_points())
+        }
     };
-    let vis = super::eval::observed_surface_of(seq.as_ref(), gt, gt_mesh, &obs)?;
-    let seen =
-        sixdope_eval::chamfer_observed(gt_mesh, &vis.visible_points(), &pm, &gt0, &pred0, &opts)
-            .with_context(what)?;
-    Ok(Some((full.chamfer_cm, seen.chamfer_cm)))
+    let part = sixdope_eval::chamfer_observed(gt_mesh, seen, &pm, &gt0, &pred0, &opts)
+        .with_context(what)?;
+    Ok(Some((full.chamfer_cm, part.chamfer_cm)))
 }
 
 /// Runs one suite entry in one configuration, writing its outputs under `out`.
@@ -426,6 +433,7 @@ fn run_entry(
     out: &Path,
     config: Config,
     args: &Args,
+    observed: &mut Option<Vec<Vec3>>,
 ) -> anyhow::Result<Row> {
     let Opened {
         seq,
@@ -465,7 +473,8 @@ fn run_entry(
     }
     super::track::write_summary(out, &run.summary)?;
     let reopen = || open_entry(e, base).map(|o| o.seq);
-    let chamfer = match chamfer_of_run(out, gt_mesh.as_ref(), &run.gt, &run.poses, reopen) {
+    let chamfer = match chamfer_of_run(out, gt_mesh.as_ref(), &run.gt, &run.poses, observed, reopen)
+    {
         Ok(c) => c,
         Err(err) => {
             eprintln!("warning: {} ({}): {err:#}", e.name, config.label());
@@ -700,6 +709,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let started = std::time::Instant::now();
     let mut rows = Vec::new();
     for e in &entries {
+        // The GT surface this sequence observes: the same for every configuration.
+        let mut observed = None;
         for &config in &configs {
             let out = if args.ablation {
                 args.out.join(sanitize(&e.name)).join(config.dir_name())
@@ -716,23 +727,24 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     started.elapsed().as_secs_f64()
                 );
             }
-            let row = run_entry(e, &base, &out, config, &args).unwrap_or_else(|err| {
-                eprintln!("warning: {} ({}): {err:#}", e.name, config.label());
-                Row {
-                    sequence: e.name.clone(),
-                    config,
-                    frames: 0,
-                    adds_auc: None,
-                    add_auc: None,
-                    chamfer_cm: None,
-                    chamfer_observed_cm: None,
-                    mean_ms: 0.0,
-                    lost: 0,
-                    splats: 0,
-                    notes: Vec::new(),
-                    error: Some(format!("{err:#}")),
-                }
-            });
+            let row =
+                run_entry(e, &base, &out, config, &args, &mut observed).unwrap_or_else(|err| {
+                    eprintln!("warning: {} ({}): {err:#}", e.name, config.label());
+                    Row {
+                        sequence: e.name.clone(),
+                        config,
+                        frames: 0,
+                        adds_auc: None,
+                        add_auc: None,
+                        chamfer_cm: None,
+                        chamfer_observed_cm: None,
+                        mean_ms: 0.0,
+                        lost: 0,
+                        splats: 0,
+                        notes: Vec::new(),
+                        error: Some(format!("{err:#}")),
+                    }
+                });
             rows.push(row);
             // Written after every run, so an interrupted suite keeps its finished rows.
             write_tables(&args.out, &title, mode, &rows, &args)?;
