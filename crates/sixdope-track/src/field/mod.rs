@@ -417,10 +417,10 @@ impl ObjectField {
         render_model(&self.model, camera, t_cam_obj, roi)
     }
 
-    /// Depth (metres, 0 where the rendered opacity is below 0.5) rendered at every keyframe's
-    /// viewpoint over its crop (mask bounding box plus margin, full resolution), with the crop's
-    /// intrinsics, pose `T_cam_obj` and the observed RGB of the crop: input for TSDF fusion of
-    /// `mesh.ply`.
+    /// First-surface depth ([`surface_depth`], metres, 0 where the rendered opacity is below
+    /// 0.5) rendered at every keyframe's viewpoint over its crop (mask bounding box plus margin,
+    /// full resolution), with the crop's intrinsics, pose `T_cam_obj` and the observed RGB of the
+    /// crop: input for TSDF fusion of `mesh.ply`.
     pub fn keyframe_depths(&self) -> Result<Vec<RenderedKeyframe>, FieldError> {
         let mut out = Vec::with_capacity(self.keyframes.len());
         for k in &self.keyframes {
@@ -455,8 +455,8 @@ impl ObjectField {
     /// `max_angle` (radians) of some keyframe's viewing direction (views of surface no keyframe
     /// saw would see the splats' back sides), at the keyframes' median distance from the centre,
     /// looking at the centre, with a square image whose pixels cover about `pixel_m` metres at
-    /// the centre's distance. Depth is 0 where the rendered opacity is below 0.5; colour is the
-    /// rendered colour normalised by the opacity.
+    /// the centre's distance. Depth is the first-surface depth ([`surface_depth`], 0 where the
+    /// rendered opacity is below 0.5); colour is the rendered colour normalised by the opacity.
     pub fn virtual_depths(
         &self,
         level: usize,
@@ -559,19 +559,6 @@ pub fn render_model(
         cam = cam.with_roi(r)?;
     }
     Ok(CpuBackend.forward(model, &cam)?.output)
-}
-
-/// Expected depth `depth / alpha` (metres) where `alpha >= min_alpha`, else 0.
-pub fn expected_depth(r: &RenderOutput, min_alpha: f64) -> Image<f32> {
-    let (w, h) = r.alpha.size();
-    Image::from_fn(w, h, |x, y| {
-        let a = r.alpha[(x, y)];
-        if a >= min_alpha {
-            (r.depth[(x, y)] / a) as f32
-        } else {
-            0.0
-        }
-    })
 }
 
 /// The depth of the first surface along each pixel's ray, for mesh fusion, where the opacity is
