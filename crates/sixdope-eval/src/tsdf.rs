@@ -29,6 +29,11 @@ use sixdope_geom::{Image, ObjectInCamera, PinholeCamera, TriMesh, Vec3};
 use crate::EvalError;
 use crate::marching_cubes::{ScalarGrid, marching_cubes};
 
+/// The value [`TsdfVolume::extract_closed_mesh`] gives unobserved samples: inside, but short of
+/// the truncated `-1` so that a crossing from carved free space (`+1`) to it is a surface, not
+/// one of the skipped depth-edge discontinuities.
+const UNOBSERVED_INSIDE: f32 = -0.5;
+
 /// A TSDF voxel volume with optional colour, in the object frame (metres).
 ///
 /// Typical object settings: the object's bounding box grown by 1-2 cm, 2 mm voxels, a truncation
@@ -282,6 +287,47 @@ impl TsdfVolume {
             discontinuity_abs: Some(0.999),
         };
         // The buffers match the dims by construction, so this cannot fail.
+        marching_cubes(&grid).unwrap_or_default()
+    }
+
+    /// Like [`Self::extract_mesh`], but a closed surface: unobserved samples count as inside
+    /// the object (every view that saw them saw something in front of them, or none saw them
+    /// at all), the grid's outer faces as outside (so a surface that reaches them is capped
+    /// there), and every sign change is a surface (no depth-edge discontinuities are skipped:
+    /// closed, a truncated `-1` next to carved `+1` is the object's boundary). The observed surface
+    /// comes out as before; where no view measured surface, the mesh closes along the boundary
+    /// of the carved free space (the visual hull of the views), so a part of the object no
+    /// view faced is bridged instead of left open. Fill at least the views' silhouettes for
+    /// this to be tight (carving outside masks, [`Self::with_mask_carving`]).
+    pub fn extract_closed_mesh(&self) -> TriMesh {
+        let [nx, ny, nz] = self.dims;
+        let values: Vec<f32> = self
+            .tsdf
+            .par_iter()
+            .enumerate()
+            .map(|(i, &v)| {
+                let (x, y, z) = (i % nx, (i / nx) % ny, i / (nx * ny));
+                let outer = x == 0 || y == 0 || z == 0 || x + 1 == nx || y + 1 == ny || z + 1 == nz;
+                if outer {
+                    // Also where observed inside: the surface closes at the grid's faces.
+                    1.0
+                } else if v.is_nan() {
+                    UNOBSERVED_INSIDE
+                } else {
+                    v
+                }
+            })
+            .collect();
+        let grid = ScalarGrid {
+            dims: self.dims,
+            origin: self.origin,
+            spacing: self.voxel_m,
+            values: &values,
+            colors: (!self.color.is_empty()).then_some(&self.color[..]),
+            // Closed, every sign change is a surface: a truncated `-1` next to carved `+1` is
+            // the object's boundary where a view's depth ended and another's silhouette began.
+            discontinuity_abs: None,
+        };
         marching_cubes(&grid).unwrap_or_default()
     }
 }
@@ -717,6 +763,62 @@ mod tests {
             .map(|(a, b)| (a - b).norm())
             .fold(0.0, f64::max);
         assert!(moved < 1e-7, "{moved}");
+    }
+
+    #[test]
+    fn closed_mesh_bridges_the_side_no_view_measured() {
+        // A sphere whose depth only the upper views measured; the lower views give only its
+        // silhouette (no depth, as the field's silhouettes of the sides no keyframe faced).
+        let r = 0.05;
+        let cam = camera();
+        let hit = sphere_hit(r);
+        let mut vol =
+            TsdfVolume::new(Vec3::repeat(-0.07), Vec3::repeat(0.07), 0.0025, 0.01).unwrap();
+        for eye in icosahedron_views(0.3) {
+            let t = look_at(eye);
+            let (depth, rgb) = render(&cam, &t, &hit);
+            let mask = depth.map(|&d| d > 0.0);
+            let depth = if eye.z > 0.0 {
+                depth
+            } else {
+                Image::filled(cam.width, cam.height, 0.0)
+            };
+            vol.integrate(&depth, Some(&rgb), Some(&mask), &cam, &t)
+                .unwrap();
+        }
+        let gt = TriMesh::uv_sphere(r, 96, 192);
+        let id = ObjectInCamera::identity();
+        let open = vol.extract_mesh();
+        let closed = vol.extract_closed_mesh();
+        closed.validate().unwrap();
+        let (b_open, b_closed) = (edge_report(&open).0, edge_report(&closed));
+        let cd_open = chamfer_cm(&gt, &open, &id, &id, false, 30_000, 3).unwrap();
+        let cd_closed = chamfer_cm(&gt, &closed, &id, &id, false, 30_000, 3).unwrap();
+        let worst = closed
+            .vertices
+            .iter()
+            .map(|p| (p.norm() - r).abs())
+            .fold(0.0, f64::max);
+        let vol_ratio = signed_volume(&closed) / (4.0 / 3.0 * std::f64::consts::PI * r.powi(3));
+        eprintln!(
+            "upper half measured: open mesh {b_open} boundary edges, CD {cd_open:.3} cm; closed \
+             mesh (boundary, non-manifold, misoriented) {b_closed:?}, CD {cd_closed:.3} cm, \
+             worst |r - 5 cm| {:.2} mm, volume ratio {vol_ratio:.3}",
+            worst * 1e3
+        );
+        assert!(b_open > 100, "the measured half alone is open: {b_open}");
+        assert_eq!(b_closed, (0, 0, 0), "the closed mesh has no boundary");
+        assert!(cd_closed < 0.5 * cd_open, "{cd_closed} vs {cd_open}");
+        // The closure lies on the silhouettes' hull: outside the sphere, within a few voxels.
+        assert!(worst < 0.012, "{worst}");
+        assert!((0.95..1.25).contains(&vol_ratio), "{vol_ratio}");
+        // The measured surface is unchanged: its vertices are where the open mesh had them.
+        let measured_same = open
+            .vertices
+            .iter()
+            .filter(|p| p.z > 0.01)
+            .all(|p| closed.vertices.iter().any(|q| (p - q).norm() < 1e-9));
+        assert!(measured_same);
     }
 
     #[test]

@@ -233,7 +233,8 @@ fn the_object_field_writes_splats_and_a_mesh_and_no_field_writes_neither() {
     let seq = tmp.path().join("seq");
     synth(&seq, 24);
     let out = tmp.path().join("field");
-    let r = track(&seq, &out, &["--save-every-round"]);
+    // 24 frames see part of the box: --watertight must close the rest.
+    let r = track(&seq, &out, &["--save-every-round", "--watertight"]);
     assert!(r.ok, "{}\n{}", r.stdout, r.stderr);
     let f = &r.summary["field"];
     assert!(f["rounds"].as_u64().unwrap() >= 1, "{f}");
@@ -244,6 +245,20 @@ fn the_object_field_writes_splats_and_a_mesh_and_no_field_writes_neither() {
     assert_eq!(ply.positions.len() as u64, splats);
     let mesh = sixdope_io::mesh::read_mesh(&out.join("mesh.ply")).unwrap();
     assert!(!mesh.faces.is_empty());
+    let mut uses = std::collections::HashMap::new();
+    for f in &mesh.faces {
+        for k in 0..3 {
+            let (a, b) = (f[k], f[(k + 1) % 3]);
+            *uses.entry((a.min(b), a.max(b))).or_insert(0usize) += 1;
+        }
+    }
+    let open = uses.values().filter(|&&n| n != 2).count();
+    assert_eq!(
+        open,
+        0,
+        "{open} of {} edges not shared by two faces",
+        uses.len()
+    );
     assert!(out.join("rounds").read_dir().unwrap().count() >= 1);
 
     let out2 = tmp.path().join("nofield");

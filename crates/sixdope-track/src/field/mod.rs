@@ -463,6 +463,32 @@ impl ObjectField {
         max_angle: f64,
         pixel_m: f64,
     ) -> Result<Vec<RenderedKeyframe>, FieldError> {
+        self.virtual_views(level, pixel_m, |near| near <= max_angle, true)
+    }
+
+    /// The field's silhouette (rendered opacity; depth all 0, colour black) from the virtual
+    /// viewpoints of [`Self::virtual_depths`] that lie *beyond* `max_angle` of every keyframe's
+    /// viewing direction: the sides no keyframe faced. Their depth would be the splats' back
+    /// sides, but their outline still bounds the object, so a fusion may carve free space
+    /// outside it and close the surface there (the visual hull of the field).
+    pub fn virtual_silhouettes(
+        &self,
+        level: usize,
+        max_angle: f64,
+        pixel_m: f64,
+    ) -> Result<Vec<RenderedKeyframe>, FieldError> {
+        self.virtual_views(level, pixel_m, |near| near > max_angle, false)
+    }
+
+    /// The virtual views of the anchors whose angle to the nearest keyframe direction passes
+    /// `keep`, with the rendered depth and colour when `with_depth`.
+    fn virtual_views(
+        &self,
+        level: usize,
+        pixel_m: f64,
+        keep: impl Fn(f64) -> bool,
+        with_depth: bool,
+    ) -> Result<Vec<RenderedKeyframe>, FieldError> {
         let (c, r) = (self.centre, self.radius);
         if self.keyframes.is_empty() || r <= 0.0 || pixel_m.is_nan() || pixel_m <= 0.0 {
             return Ok(Vec::new());
@@ -481,13 +507,20 @@ impl ObjectField {
             return Ok(Vec::new());
         };
         let f = d / pixel_m;
-        let size = ((2.6 * r * f / d).ceil() as usize).clamp(16, 1024);
+        // Silhouettes must show all of the outline (a cut-off one carves nothing beyond the
+        // image); depth views need only the surface near the centre.
+        let span = if with_depth { 2.6 } else { 3.4 };
+        let size = ((span * r * f / d).ceil() as usize).clamp(16, 1024);
         let half = (size as f64 - 1.0) / 2.0;
         let cam = PinholeCamera::new(f, f, half, half, size, size)
             .map_err(|e| FieldError::NotReady(format!("virtual camera: {e}")))?;
         let mut out = Vec::new();
         for (i, a) in selection::icosahedron_anchors(level).iter().enumerate() {
-            if !dirs.iter().any(|(v, _)| v.dot(a) >= max_angle.cos()) {
+            let near = dirs
+                .iter()
+                .map(|(v, _)| v.dot(a).clamp(-1.0, 1.0).acos())
+                .fold(f64::INFINITY, f64::min);
+            if !keep(near) {
                 continue;
             }
             let eye = c + a * d;
@@ -502,18 +535,30 @@ impl ObjectField {
             let r_obj_cam = sixdope_geom::Mat3::from_columns(&[x, y, z]);
             let t_cam_obj = Se3::new(r_obj_cam, eye).inverse();
             let rend = self.render(&cam, &t_cam_obj, None)?;
-            let rgb = Image::from_fn(size, size, |x, y| {
-                let a = rend.alpha[(x, y)].max(1e-6);
-                let col = rend.color[(x, y)];
-                let q = |v: f64| ((v / a) * 255.0).round().clamp(0.0, 255.0) as u8;
-                [q(col[0]), q(col[1]), q(col[2])]
-            });
+            let (depth, rgb) = if with_depth {
+                let rgb = Image::from_fn(size, size, |x, y| {
+                    let a = rend.alpha[(x, y)].max(1e-6);
+                    let col = rend.color[(x, y)];
+                    let q = |v: f64| ((v / a) * 255.0).round().clamp(0.0, 255.0) as u8;
+                    [q(col[0]), q(col[1]), q(col[2])]
+                });
+                (surface_depth(&rend, 0.5), rgb)
+            } else {
+                (
+                    Image::filled(size, size, 0.0),
+                    Image::filled(size, size, [0; 3]),
+                )
+            };
+            let mut alpha = rend.alpha.map(|a| *a as f32);
+            if !with_depth {
+                fill_enclosed(&mut alpha, EMPTY_BELOW_ALPHA);
+            }
             out.push(RenderedKeyframe {
                 id: usize::MAX - i,
                 camera: cam,
                 t_cam_obj,
-                depth: surface_depth(&rend, 0.5),
-                alpha: rend.alpha.map(|a| *a as f32),
+                depth,
+                alpha,
                 rgb,
             });
         }
@@ -524,6 +569,53 @@ impl ObjectField {
     /// `OUT/gaussians.ply`.
     pub fn export_ply(&self) -> sixdope_io::gaussian_ply::GaussianPlyData {
         export_ply(&self.model)
+    }
+}
+
+/// Rendered opacity below which a ray holds (almost) no splat: where a fusion of the field's
+/// renders may carve free space, and from which a silhouette counts a pixel as the object's.
+pub const EMPTY_BELOW_ALPHA: f32 = 0.05;
+
+/// Raises to 1 every pixel of `alpha` below `thr` that the image border cannot reach through
+/// other such pixels (4-connected): the holes a silhouette shows where the field is an open
+/// shell (looking through a part no keyframe saw), which are inside the object, not free space.
+fn fill_enclosed(alpha: &mut Image<f32>, thr: f32) {
+    let (w, h) = alpha.size();
+    let mut outside = vec![false; w * h];
+    let mut stack: Vec<(usize, usize)> = Vec::new();
+    for x in 0..w {
+        stack.push((x, 0));
+        stack.push((x, h - 1));
+    }
+    for y in 0..h {
+        stack.push((0, y));
+        stack.push((w - 1, y));
+    }
+    while let Some((x, y)) = stack.pop() {
+        let i = x + w * y;
+        if outside[i] || alpha[(x, y)] >= thr {
+            continue;
+        }
+        outside[i] = true;
+        if x > 0 {
+            stack.push((x - 1, y));
+        }
+        if x + 1 < w {
+            stack.push((x + 1, y));
+        }
+        if y > 0 {
+            stack.push((x, y - 1));
+        }
+        if y + 1 < h {
+            stack.push((x, y + 1));
+        }
+    }
+    for y in 0..h {
+        for x in 0..w {
+            if !outside[x + w * y] && alpha[(x, y)] < thr {
+                alpha[(x, y)] = 1.0;
+            }
+        }
     }
 }
 

@@ -238,6 +238,11 @@ pub struct FieldArgs {
     /// (default 0.5): lower leaves more CPU to the tracker, 1 runs rounds back to back.
     #[arg(long, value_name = "SHARE", value_parser = parse_duty)]
     pub field_duty: Option<f64>,
+    /// Close `OUT/mesh.ply`: where no keyframe faced the object (its back, its underside) the
+    /// mesh is bridged along the field's visual hull instead of left open (a closed but there
+    /// only approximate surface, uncoloured; for printing or physics).
+    #[arg(long)]
+    pub watertight: bool,
 }
 
 /// `--field-duty`: a number in (0, 1].
@@ -268,6 +273,7 @@ impl FieldArgs {
                 ..WorkerConfig::default()
             },
             save_every_round: self.save_every_round,
+            watertight: self.watertight,
         })
     }
 }
@@ -282,6 +288,8 @@ pub struct FieldOptions {
     pub worker: WorkerConfig,
     /// Write `OUT/rounds/gaussians_<k>.ply` after every round.
     pub save_every_round: bool,
+    /// Close the mesh along the field's visual hull where no keyframe saw the surface.
+    pub watertight: bool,
 }
 
 /// What the object field did, as written to `summary.json` (absent with `--no-field`).

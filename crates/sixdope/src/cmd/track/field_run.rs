@@ -221,7 +221,7 @@ impl FieldRun {
             self.warn(&bar, format!("{e}"));
         }
         let t_mesh = Instant::now();
-        let fused = fuse_mesh(&field);
+        let fused = fuse_mesh(&field, self.opts.watertight);
         self.summary.mesh_s = t_mesh.elapsed().as_secs_f64();
         match fused {
             Ok(mesh) if !mesh.vertices.is_empty() => {
@@ -240,11 +240,12 @@ impl FieldRun {
 }
 
 /// TSDF fusion of the field's rendered depth at every keyframe viewpoint (object frame), then
-/// marching cubes: the mesh of `OUT/mesh.ply`, with vertex colours from the keyframes' RGB.
-/// Rendered opacity below which a fused view says "nothing along this ray".
-const CARVE_BELOW_ALPHA: f32 = 0.05;
-
-fn fuse_mesh(field: &sixdope_track::field::ObjectField) -> anyhow::Result<sixdope_geom::TriMesh> {
+/// marching cubes: the mesh of `OUT/mesh.ply`, with vertex colours from the keyframes' RGB;
+/// closed along the field's visual hull with `watertight`.
+fn fuse_mesh(
+    field: &sixdope_track::field::ObjectField,
+    watertight: bool,
+) -> anyhow::Result<sixdope_geom::TriMesh> {
     let (centre, radius) = field.bounds();
     anyhow::ensure!(
         radius.is_finite() && radius > 0.0 && centre.iter().all(|c| c.is_finite()),
@@ -257,10 +258,17 @@ fn fuse_mesh(field: &sixdope_track::field::ObjectField) -> anyhow::Result<sixdop
     // of a keyframe's direction), which fill the gaps between keyframes.
     let mut views = field.keyframe_depths()?;
     views.extend(field.virtual_depths(0, 45f64.to_radians(), 0.7 * voxel)?);
+    if watertight {
+        // The outline of the field from the sides no keyframe faced (icosahedron level 1, 92
+        // directions) carves the free space there, so the closure hugs the field.
+        views.extend(field.virtual_silhouettes(1, 45f64.to_radians(), 0.7 * voxel)?);
+    }
     for kf in views {
         // Only rays with (almost) no splat carve free space; those with some opacity but no
         // surface depth measure nothing (carving them would cut holes through a thin field).
-        let mask = kf.alpha.map(|a| *a >= CARVE_BELOW_ALPHA);
+        let mask = kf
+            .alpha
+            .map(|a| *a >= sixdope_track::field::EMPTY_BELOW_ALPHA);
         vol.integrate(
             &kf.depth,
             Some(&kf.rgb),
@@ -269,5 +277,9 @@ fn fuse_mesh(field: &sixdope_track::field::ObjectField) -> anyhow::Result<sixdop
             &ObjectInCamera::from_se3(kf.t_cam_obj),
         )?;
     }
-    Ok(vol.extract_mesh())
+    Ok(if watertight {
+        vol.extract_closed_mesh()
+    } else {
+        vol.extract_mesh()
+    })
 }
