@@ -322,8 +322,10 @@ fn forward_tile(
     let tw = x1 - x0;
     let th = y1 - y0;
     let zero = v(0.0);
+    // Transmittance; negated once the pixel has stopped compositing (it is at least
+    // MIN_TRANSMITTANCE > 0 while it composites), so one load tells both.
     let mut t = [1.0f32; LEN];
-    let mut acc_w = [0.0f32; LEN];
+    // Sum of w z so far (the sum of w is 1 - T).
     let mut acc_wz = [0.0f32; LEN];
     let mut color = [[0.0f32; LEN]; 3];
     let mut normal = [[0.0f32; LEN]; 3];
@@ -331,8 +333,6 @@ fn forward_tile(
     let mut dist = [0.0f32; LEN];
     let mut median = [0.0f32; LEN];
     let mut median_j = [-1.0f32; LEN];
-    // 1 once the pixel has stopped compositing.
-    let mut done = [0.0f32; LEN];
     let mut count = [list.len() as u32; LEN];
     let mut remaining = tw * th;
     for (j, &e) in list.iter().enumerate() {
@@ -355,7 +355,8 @@ fn forward_tile(
                 let i = ry * STRIDE + cx;
                 let lx = lane_x(cx);
                 cx += LANES;
-                let live = lx.simd_le(hi) & ld(&done, i).simd_eq(zero);
+                let tt = ld(&t, i);
+                let live = lx.simd_le(hi) & tt.simd_gt(zero);
                 if !live.any() {
                     continue;
                 }
@@ -364,7 +365,6 @@ fn forward_tile(
                 if !ok.any() {
                     continue;
                 }
-                let tt = ld(&t, i);
                 let next_t = tt * (v(1.0) - ev.alpha);
                 let comp = ok & next_t.simd_ge(v(MIN_TRANSMITTANCE as f32));
                 let sat = ok & next_t.simd_lt(v(MIN_TRANSMITTANCE as f32));
@@ -372,7 +372,7 @@ fn forward_tile(
                 if sat_bits != 0 {
                     for k in 0..LANES {
                         if sat_bits & (1 << k) != 0 {
-                            done[i + k] = 1.0;
+                            t[i + k] = -t[i + k];
                             count[i + k] = j as u32;
                             remaining -= 1;
                         }
@@ -390,15 +390,15 @@ fn forward_tile(
                 }
                 let wz = w * hz;
                 upd(&mut depth, i, |x| x + wz);
-                let aw = ld(&acc_w, i);
+                let aw = v(1.0) - tt;
                 let awz = ld(&acc_wz, i);
                 upd(&mut dist, i, |x| x + v(2.0) * w * hz.mul_sub(aw, awz));
-                st(&mut acc_w, i, aw + w);
                 st(&mut acc_wz, i, awz + wz);
                 let med = comp & tt.simd_gt(v(0.5));
                 upd(&mut median, i, |x| med.bitselect(hz, x));
                 upd(&mut median_j, i, |x| med.bitselect(jf, x));
-                st(&mut t, i, comp.bitselect(next_t, tt));
+                // Lanes that saturated here keep their (negated) transmittance.
+                st(&mut t, i, comp.bitselect(next_t, sat.bitselect(-tt, tt)));
             }
         }
     }
@@ -410,7 +410,7 @@ fn forward_tile(
             let mj = median_j[i];
             out.push(PixelOut {
                 color: [0, 1, 2].map(|k| f(&color[k])),
-                alpha: 1.0 - f(&t),
+                alpha: 1.0 - f(&t).abs(),
                 depth: f(&depth),
                 normal: [0, 1, 2].map(|k| f(&normal[k])),
                 median: f(&median),
@@ -441,12 +441,14 @@ struct BwdConst {
     g_depth: Buf,
     g_median: Buf,
     g_dist: Buf,
-    alpha: Buf,
     depth: Buf,
     /// Number of list entries the pixel visited (0 outside the view).
     count: Buf,
     /// List position of the median splat, -1 if none.
     median_j: Buf,
+    /// Whether any pixel of the tile has a median-depth gradient (losses seldom use it, and
+    /// the backward pass then skips it).
+    any_median: bool,
 }
 
 /// Loads one tile's pixels; returns the constants, the final transmittances and the largest
@@ -463,10 +465,10 @@ where
         g_depth: z,
         g_median: z,
         g_dist: z,
-        alpha: z,
         depth: z,
         count: z,
         median_j: [-1.0; LEN],
+        any_median: false,
     });
     let mut t = [1.0f32; LEN];
     let mut max_count = 0usize;
@@ -481,8 +483,8 @@ where
             b.g_alpha[i] = g.alpha as f32;
             b.g_depth[i] = g.depth as f32;
             b.g_median[i] = g.median as f32;
+            b.any_median |= b.g_median[i] != 0.0;
             b.g_dist[i] = g.dist as f32;
-            b.alpha[i] = o.alpha as f32;
             // The forward pass stored 1 - T in f64 from an f32 T: this recovers T exactly.
             t[i] = (1.0 - o.alpha) as f32;
             b.depth[i] = o.depth as f32;
@@ -588,16 +590,19 @@ where
                 let mut g_alpha = ti.mul_sub(phi, sp * inv_one_m);
                 let a_after = ld(&a_aft, i);
                 let d_after = ld(&d_aft, i);
-                let acc_w = ld(&b.alpha, i) - a_after - w;
+                // Sum of the weights in front of this splat: 1 - T_i (as the forward pass has it).
+                let acc_w = v(1.0) - ti;
                 let acc_wz = ld(&b.depth, i) - d_after - w * hz;
                 let e_m = v(2.0) * (hz.mul_sub(acc_w, acc_wz) + hz.mul_neg_add(a_after, d_after));
                 let ea = ld(&e_aft, i);
                 g_alpha = g_dist.mul_add(e_m.mul_sub(ti, ea * inv_one_m), g_alpha);
                 let mut g_z = w * g_depth;
                 g_z = (g_dist * v(2.0) * w).mul_add(acc_w - a_after, g_z);
-                g_z += ld(&b.median_j, i)
-                    .simd_eq(jf)
-                    .bitselect(ld(&b.g_median, i), zero);
+                if b.any_median {
+                    g_z += ld(&b.median_j, i)
+                        .simd_eq(jf)
+                        .bitselect(ld(&b.g_median, i), zero);
+                }
                 let g_alpha = ok.bitselect(g_alpha, zero);
                 let g_z = ok.bitselect(g_z, zero);
                 st(&mut s_phi, i, w.mul_add(phi, sp));
