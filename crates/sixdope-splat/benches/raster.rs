@@ -8,6 +8,11 @@
 #[path = "common/scenes.rs"]
 mod scenes;
 
+/// The allocator the `sixdope` program uses, so the timings are the program's (glibc's malloc
+/// hands the per-render buffers back to the kernel and page-faults them in again every render).
+#[global_allocator]
+static ALLOC: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 use criterion::{Criterion, criterion_group, criterion_main};
 use sixdope_splat::{Backend, CpuBackend, CpuBackendF32, CpuBackendWith, Precision};
 

@@ -9,6 +9,11 @@
 #[path = "../benches/common/scenes.rs"]
 mod scenes;
 
+/// The allocator the `sixdope` program uses, so the timings are the program's (glibc's malloc
+/// hands the per-render buffers back to the kernel and page-faults them in again every render).
+#[global_allocator]
+static ALLOC: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 use std::time::Instant;
 
 use sixdope_splat::{Backend, CpuBackendWith, Precision};

@@ -7,6 +7,12 @@ use clap::{Parser, Subcommand};
 
 mod cmd;
 mod report;
+
+/// mimalloc instead of glibc's malloc: glibc returns the rasterizer's large per-render buffers to
+/// the kernel and page-faults them back in on the next render (measured: 20k-splat forward +
+/// backward 27.8 -> 22.7 ms best of 40 with glibc told to keep them).
+#[global_allocator]
+static ALLOC: mimalloc::MiMalloc = mimalloc::MiMalloc;
 #[cfg(feature = "rerun")]
 mod rerun_log;
 
