@@ -241,6 +241,14 @@ fn the_object_field_writes_splats_and_a_mesh_and_no_field_writes_neither() {
     let splats = f["splats"].as_u64().unwrap();
     assert!(splats > 0, "{f}");
     assert!(f["mesh_vertices"].as_u64().unwrap() > 0, "{f}");
+    // The sequence has ground truth: the keyframe poses are scored as tracked and as refined.
+    let k = &f["keyframe_add"];
+    assert!(k["keyframes"].as_u64().unwrap() >= 1, "{k}");
+    for key in ["tracked_mm", "refined_mm"] {
+        let v = k[key].as_f64().unwrap();
+        assert!(v.is_finite() && (0.0..50.0).contains(&v), "{k}");
+    }
+    assert!(r.stdout.contains("keyframe poses vs GT"), "{}", r.stdout);
     let ply = sixdope_io::gaussian_ply::read_gaussian_ply(&out.join("gaussians.ply")).unwrap();
     assert_eq!(ply.positions.len() as u64, splats);
     let mesh = sixdope_io::mesh::read_mesh(&out.join("mesh.ply")).unwrap();

@@ -319,6 +319,66 @@ pub struct FieldSummary {
     pub mesh_vertices: usize,
     /// Warnings of the field (it never fails the run).
     pub warnings: Vec<String>,
+    /// With ground truth: the keyframe poses as tracked against the same keyframes' poses
+    /// after the field's refinement (what the field did to the poses the pose graph holds).
+    pub keyframe_add: Option<KeyframeAdd>,
+    /// The field's final keyframe poses `T_cam_obj` by frame stem (not written; scored into
+    /// `keyframe_add`).
+    #[serde(skip)]
+    pub keyframe_poses: Vec<(String, sixdope_geom::Se3)>,
+}
+
+/// ADD of the keyframe poses before and after the object field refined them, against ground
+/// truth (the first-frame alignment of the pose scores; keyframe 0 is never moved).
+#[derive(Debug, Clone, Default, serde::Serialize)]
+pub struct KeyframeAdd {
+    /// Keyframes scored (those with a ground-truth pose).
+    pub keyframes: usize,
+    /// Mean ADD of the poses the tracker estimated when each keyframe was made, millimetres.
+    pub tracked_mm: f64,
+    /// Mean ADD of the field's final poses of the same keyframes, millimetres.
+    pub refined_mm: f64,
+    /// Keyframes whose ADD the refinement lowered.
+    pub improved: usize,
+}
+
+/// Scores the field's keyframe poses against the tracked ones (see [`KeyframeAdd`]).
+fn keyframe_add(
+    points: Vec<Vec3>,
+    gt: &[(String, ObjectInCamera)],
+    tracked: &[(String, ObjectInCamera)],
+    refined: &[(String, sixdope_geom::Se3)],
+) -> anyhow::Result<Option<KeyframeAdd>> {
+    let stems: std::collections::HashSet<&str> = refined.iter().map(|(s, _)| s.as_str()).collect();
+    let pick = |v: &[(String, ObjectInCamera)]| -> Vec<(String, ObjectInCamera)> {
+        v.iter()
+            .filter(|(s, _)| stems.contains(s.as_str()))
+            .cloned()
+            .collect()
+    };
+    let (gt, tracked) = (pick(gt), pick(tracked));
+    if gt.is_empty() || tracked.is_empty() {
+        return Ok(None);
+    }
+    let refined: Vec<(String, ObjectInCamera)> = refined
+        .iter()
+        .map(|(s, p)| (s.clone(), ObjectInCamera::from_se3(*p)))
+        .collect();
+    let ev = sixdope_eval::PoseEvaluation::new(points)?;
+    let (a, b) = (ev.evaluate(&gt, &tracked)?, ev.evaluate(&gt, &refined)?);
+    let improved = a
+        .per_frame
+        .iter()
+        .zip(&b.per_frame)
+        .filter(|(x, y)| x.stem == y.stem)
+        .filter(|(x, y)| matches!((x.add_m, y.add_m), (Some(p), Some(q)) if q < p))
+        .count();
+    Ok(Some(KeyframeAdd {
+        keyframes: a.frames,
+        tracked_mm: a.add_mean_m * 1e3,
+        refined_mm: b.add_mean_m * 1e3,
+        improved,
+    }))
 }
 
 /// What a tracking run did, as written to `summary.json`.
@@ -1390,6 +1450,19 @@ pub fn run(mut args: Args) -> anyhow::Result<()> {
         if out.gt.is_empty() {
             println!("no ground-truth poses in the sequence: nothing to score (see --poses)");
         } else {
+            if let Some(f) = s.field.as_mut()
+                && !f.keyframe_poses.is_empty()
+            {
+                f.keyframe_add =
+                    keyframe_add(points.clone(), &out.gt, &out.poses, &f.keyframe_poses)?;
+                if let Some(k) = &f.keyframe_add {
+                    println!(
+                        "keyframe poses vs GT: ADD {:.2} mm as tracked, {:.2} mm after the field's \
+                         refinement ({} of {} keyframes closer)",
+                        k.tracked_mm, k.refined_mm, k.improved, k.keyframes
+                    );
+                }
+            }
             let rep = evaluate(points, &out.gt, &out.poses)?;
             s.add_auc = Some(rep.add_auc);
             s.adds_auc = Some(rep.adds_auc);

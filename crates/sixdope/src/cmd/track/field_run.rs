@@ -20,6 +20,8 @@ pub(super) struct FieldRun {
     summary: FieldSummary,
     /// Keyframes sent since the last synchronous round.
     since_round: usize,
+    /// File stem of each keyframe sent, by id.
+    stems: std::collections::BTreeMap<usize, String>,
 }
 
 impl FieldRun {
@@ -32,6 +34,7 @@ impl FieldRun {
             start,
             summary: FieldSummary::default(),
             since_round: 0,
+            stems: Default::default(),
         }
     }
 
@@ -71,6 +74,7 @@ impl FieldRun {
             Ok(()) => {
                 self.summary.keyframes_sent += 1;
                 self.since_round += 1;
+                self.stems.insert(id, f.stem.clone());
             }
             Err(e) => {
                 self.worker = None;
@@ -192,6 +196,11 @@ impl FieldRun {
             }
         };
         self.summary.final_round_s = t0.elapsed().as_secs_f64();
+        self.summary.keyframe_poses = field
+            .keyframe_poses()
+            .into_iter()
+            .filter_map(|(id, p)| Some((self.stems.get(&id)?.clone(), p)))
+            .collect();
         if self.opts.save_every_round && field.rounds() > self.summary.rounds {
             // The final round (its event went with the worker): round numbers start at 1.
             let dir = self.out.join("rounds");
