@@ -89,6 +89,13 @@ fn ablation_runs_every_configuration_and_averages_them() {
             assert!(cd > 0.0 && cd < 5.0, "{c}: CD {cd} cm");
         }
         assert!(!run_dir.join("report.html").exists(), "--no-report");
+        // With the field, the keyframe poses as tracked and as refined, as in summary.json.
+        let kf = &s["field"]["keyframe_add"];
+        assert_eq!(r["keyframe_add_mm"].is_array(), c != "tracker_only", "{c}");
+        if let Some(a) = r["keyframe_add_mm"].as_array() {
+            assert_eq!(a[0], kf["tracked_mm"], "{c}");
+            assert_eq!(a[1], kf["refined_mm"], "{c}");
+        }
     }
     let means = json["means"].as_array().unwrap();
     assert_eq!(means.len(), 5);

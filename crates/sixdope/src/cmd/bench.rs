@@ -219,6 +219,9 @@ pub struct Row {
     pub lost: usize,
     /// Splats of the final object field (0 without it).
     pub splats: usize,
+    /// Mean ADD of the keyframe poses as tracked and after the field's refinement, mm (with
+    /// the field and ground truth; see `track`'s `keyframe_add`).
+    pub keyframe_add_mm: Option<[f64; 2]>,
     /// Why a metric is missing (e.g. the Chamfer distance failed), if any.
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub notes: Vec<String>,
@@ -463,6 +466,7 @@ fn run_entry(
     let mut notes = Vec::new();
     let mut evaluation = None;
     if !run.gt.is_empty() {
+        super::track::score_keyframes(&mut run.summary, &points, &run.gt, &run.poses)?;
         let ev = sixdope_eval::PoseEvaluation::new(points)?;
         let rep = ev.evaluate(&run.gt, &run.poses)?;
         run.summary.add_auc = Some(rep.add_auc);
@@ -511,6 +515,12 @@ fn run_entry(
         mean_ms: run.summary.mean_ms,
         lost: run.summary.lost_frames.len(),
         splats: run.summary.field.as_ref().map_or(0, |f| f.splats),
+        keyframe_add_mm: run
+            .summary
+            .field
+            .as_ref()
+            .and_then(|f| f.keyframe_add.as_ref())
+            .map(|k| [k.tracked_mm, k.refined_mm]),
         notes,
         error: None,
     })
@@ -575,7 +585,7 @@ pub fn markdown(title: &str, rows: &[Row], ablation: bool) -> String {
     let cfg_head = if ablation { " configuration |" } else { "" };
     let cfg_rule = if ablation { "---|" } else { "" };
     let mut s = format!(
-        "## {title}\n\n| sequence |{cfg_head} frames | ADD-S AUC | ADD AUC | CD (cm) | CD obs (cm) | ms/frame | lost |\n|---|{cfg_rule}---:|---:|---:|---:|---:|---:|---:|\n"
+        "## {title}\n\n| sequence |{cfg_head} frames | ADD-S AUC | ADD AUC | CD (cm) | CD obs (cm) | ms/frame | lost | KF ADD (mm) tracked / field |\n|---|{cfg_rule}---:|---:|---:|---:|---:|---:|---:|---:|\n"
     );
     for r in rows {
         let cfg = if ablation {
@@ -585,14 +595,17 @@ pub fn markdown(title: &str, rows: &[Row], ablation: bool) -> String {
         };
         if let Some(e) = &r.error {
             s.push_str(&format!(
-                "| {} |{cfg} failed: {} | | | | | | |\n",
+                "| {} |{cfg} failed: {} | | | | | | | |\n",
                 r.sequence,
                 e.replace('|', "/").replace('\n', " ")
             ));
             continue;
         }
+        let kf = r
+            .keyframe_add_mm
+            .map_or("–".to_string(), |[a, b]| format!("{a:.2} / {b:.2}"));
         s.push_str(&format!(
-            "| {} |{cfg} {} | {} | {} | {} | {} | {:.1} | {} |\n",
+            "| {} |{cfg} {} | {} | {} | {} | {} | {:.1} | {} | {kf} |\n",
             r.sequence,
             r.frames,
             fmt_opt(r.adds_auc, 2),
@@ -621,7 +634,7 @@ pub fn markdown(title: &str, rows: &[Row], ablation: bool) -> String {
         }
     } else {
         s.push_str(&format!(
-            "| **mean** | | {} | {} | {} | {} | {} | |\n",
+            "| **mean** | | {} | {} | {} | {} | {} | | |\n",
             fmt_opt(mean_of(rows, |r| r.adds_auc), 2),
             fmt_opt(mean_of(rows, |r| r.add_auc), 2),
             fmt_opt(mean_of(rows, |r| r.chamfer_cm), 3),
@@ -741,6 +754,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                         mean_ms: 0.0,
                         lost: 0,
                         splats: 0,
+                        keyframe_add_mm: None,
                         notes: Vec::new(),
                         error: Some(format!("{err:#}")),
                     }
@@ -791,6 +805,7 @@ mod tests {
             mean_ms: 20.0,
             lost: 0,
             splats: 0,
+            keyframe_add_mm: None,
             notes: Vec::new(),
             error: None,
         }
@@ -803,7 +818,7 @@ mod tests {
         failed.error = Some("boom\nsecond line".into());
         let md = markdown("t", &[ok("a", 90.0), ok("b", 100.0), failed], false);
         assert!(
-            md.contains("| **mean** | | 95.00 | 90.00 | – | – | 20.0 | |"),
+            md.contains("| **mean** | | 95.00 | 90.00 | – | – | 20.0 | | |"),
             "{md}"
         );
         assert!(md.contains("failed: boom second line"));

@@ -342,6 +342,25 @@ pub struct KeyframeAdd {
     pub improved: usize,
 }
 
+/// Fills `summary.field.keyframe_add` (when the field ran and kept keyframe poses) and returns
+/// it: the keyframe poses as tracked (`poses`) and as refined, scored against `gt` with the
+/// model `points`.
+pub fn score_keyframes(
+    summary: &mut Summary,
+    points: &[Vec3],
+    gt: &[(String, ObjectInCamera)],
+    poses: &[(String, ObjectInCamera)],
+) -> anyhow::Result<Option<KeyframeAdd>> {
+    let Some(f) = summary.field.as_mut() else {
+        return Ok(None);
+    };
+    if f.keyframe_poses.is_empty() {
+        return Ok(None);
+    }
+    f.keyframe_add = keyframe_add(points.to_vec(), gt, poses, &f.keyframe_poses)?;
+    Ok(f.keyframe_add.clone())
+}
+
 /// Scores the field's keyframe poses against the tracked ones (see [`KeyframeAdd`]).
 fn keyframe_add(
     points: Vec<Vec3>,
@@ -1450,18 +1469,12 @@ pub fn run(mut args: Args) -> anyhow::Result<()> {
         if out.gt.is_empty() {
             println!("no ground-truth poses in the sequence: nothing to score (see --poses)");
         } else {
-            if let Some(f) = s.field.as_mut()
-                && !f.keyframe_poses.is_empty()
-            {
-                f.keyframe_add =
-                    keyframe_add(points.clone(), &out.gt, &out.poses, &f.keyframe_poses)?;
-                if let Some(k) = &f.keyframe_add {
-                    println!(
-                        "keyframe poses vs GT: ADD {:.2} mm as tracked, {:.2} mm after the field's \
-                         refinement ({} of {} keyframes closer)",
-                        k.tracked_mm, k.refined_mm, k.improved, k.keyframes
-                    );
-                }
+            if let Some(k) = score_keyframes(s, &points, &out.gt, &out.poses)? {
+                println!(
+                    "keyframe poses vs GT: ADD {:.2} mm as tracked, {:.2} mm after the field's \
+                     refinement ({} of {} keyframes closer)",
+                    k.tracked_mm, k.refined_mm, k.improved, k.keyframes
+                );
             }
             let rep = evaluate(points, &out.gt, &out.poses)?;
             s.add_auc = Some(rep.add_auc);
