@@ -329,10 +329,10 @@ pub struct FieldSummary {
 }
 
 /// ADD of the keyframe poses before and after the object field refined them, against ground
-/// truth (the first-frame alignment of the pose scores; keyframe 0 is never moved).
+/// truth (aligned at the first keyframe, which the field never moves and which is left out).
 #[derive(Debug, Clone, Default, serde::Serialize)]
 pub struct KeyframeAdd {
-    /// Keyframes scored (those with a ground-truth pose).
+    /// Keyframes scored (those with a ground-truth pose, but the first).
     pub keyframes: usize,
     /// Mean ADD of the poses the tracker estimated when each keyframe was made, millimetres.
     pub tracked_mm: f64,
@@ -385,18 +385,24 @@ fn keyframe_add(
         .collect();
     let ev = sixdope_eval::PoseEvaluation::new(points)?;
     let (a, b) = (ev.evaluate(&gt, &tracked)?, ev.evaluate(&gt, &refined)?);
-    let improved = a
+    // Both align at the first keyframe (the field never moves it), which then scores 0: it is
+    // left out of the means.
+    let pairs: Vec<(f64, f64)> = a
         .per_frame
         .iter()
         .zip(&b.per_frame)
-        .filter(|(x, y)| x.stem == y.stem)
-        .filter(|(x, y)| matches!((x.add_m, y.add_m), (Some(p), Some(q)) if q < p))
-        .count();
+        .filter(|(x, y)| x.stem == y.stem && Some(&x.stem) != a.reference_stem.as_ref())
+        .filter_map(|(x, y)| Some((x.add_m?, y.add_m?)))
+        .collect();
+    if pairs.is_empty() {
+        return Ok(None);
+    }
+    let n = pairs.len() as f64;
     Ok(Some(KeyframeAdd {
-        keyframes: a.frames,
-        tracked_mm: a.add_mean_m * 1e3,
-        refined_mm: b.add_mean_m * 1e3,
-        improved,
+        keyframes: pairs.len(),
+        tracked_mm: pairs.iter().map(|p| p.0).sum::<f64>() / n * 1e3,
+        refined_mm: pairs.iter().map(|p| p.1).sum::<f64>() / n * 1e3,
+        improved: pairs.iter().filter(|p| p.1 < p.0).count(),
     }))
 }
 
