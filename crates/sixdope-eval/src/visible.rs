@@ -31,6 +31,8 @@ pub struct VisibleSurface {
     seen: Vec<bool>,
     tolerance_m: f64,
     views: usize,
+    /// Per frame of [`Self::observe_sequence`]: its stem and [`Self::observe`]'s depth residual.
+    residuals: Vec<(String, f64)>,
 }
 
 impl VisibleSurface {
@@ -65,6 +67,7 @@ impl VisibleSurface {
             seen,
             tolerance_m: Self::DEFAULT_TOLERANCE_M,
             views: 0,
+            residuals: Vec::new(),
         })
     }
 
@@ -80,13 +83,19 @@ impl VisibleSurface {
     /// reading), an optional object mask of the same size, the frame's intrinsics and its
     /// ground-truth object-in-camera pose. A depth or mask of another size than the camera is an
     /// error.
+    ///
+    /// Returns the frame's depth residual: the mean `|measured depth - GT surface depth|`
+    /// (metres) over the samples it observed (whether or not an earlier frame had): how well the
+    /// ground-truth pose and model explain this frame's depth (`None` when it observed none).
+    /// Pseudo-ground truth (and sensor bias) shows here: a reconstruction aligned by a frame with
+    /// a large residual is offset from the GT model by about that much.
     pub fn observe(
         &mut self,
         depth: &Image<f32>,
         mask: Option<&Image<bool>>,
         camera: &PinholeCamera,
         t_cam_obj: &ObjectInCamera,
-    ) -> Result<(), EvalError> {
+    ) -> Result<Option<f64>, EvalError> {
         let size = (camera.width, camera.height);
         if depth.size() != size || mask.is_some_and(|m| m.size() != size) {
             return Err(EvalError::Invalid(format!(
@@ -96,15 +105,13 @@ impl VisibleSurface {
             )));
         }
         let rot = t_cam_obj.se3().rotation;
+        let (mut sum, mut n_obs) = (0.0, 0usize);
         for ((p, n), seen) in self
             .points
             .iter()
             .zip(&self.normals)
             .zip(self.seen.iter_mut())
         {
-            if *seen {
-                continue;
-            }
             let pc = t_cam_obj.transform_point(p);
             if (rot * n).dot(&pc) >= 0.0 {
                 continue; // faces away from the camera
@@ -123,12 +130,21 @@ impl VisibleSurface {
             let Some(&z) = depth.get(x, y) else {
                 continue;
             };
-            if z.is_finite() && z > 0.0 && (f64::from(z) - pc.z).abs() <= self.tolerance_m {
+            let dz = (f64::from(z) - pc.z).abs();
+            if z.is_finite() && z > 0.0 && dz <= self.tolerance_m {
                 *seen = true;
+                sum += dz;
+                n_obs += 1;
             }
         }
         self.views += 1;
-        Ok(())
+        Ok((n_obs > 0).then(|| sum / n_obs as f64))
+    }
+
+    /// The depth residual ([`Self::observe`]) of every frame [`Self::observe_sequence`] used,
+    /// with its stem, in frame order.
+    pub fn depth_residuals(&self) -> &[(String, f64)] {
+        &self.residuals
     }
 
     /// Observes every `stride`-th frame of a sequence (from frame 0) at the pose `pose_of(index,
@@ -146,15 +162,20 @@ impl VisibleSurface {
         let indices: Vec<usize> = (0..seq.len()).step_by(stride).collect();
         let mut skipped = 0;
         for (k, &i) in indices.iter().enumerate() {
-            let pose = seq.stem(i).and_then(|stem| pose_of(i, stem));
-            let used = pose.is_some_and(|pose| {
-                seq.frame(i).is_ok_and(|f| {
-                    self.observe(&f.depth, f.mask.as_ref(), &f.camera, &pose)
-                        .is_ok()
-                })
+            let stem = seq.stem(i).map(str::to_owned);
+            let pose = stem.as_deref().and_then(|stem| pose_of(i, stem));
+            let used = pose.and_then(|pose| {
+                let f = seq.frame(i).ok()?;
+                self.observe(&f.depth, f.mask.as_ref(), &f.camera, &pose)
+                    .ok()
             });
-            if !used {
-                skipped += 1;
+            match (used, stem) {
+                (Some(r), Some(stem)) => {
+                    if let Some(r) = r {
+                        self.residuals.push((stem, r));
+                    }
+                }
+                _ => skipped += 1,
             }
             progress(k + 1, indices.len());
         }
@@ -220,6 +241,19 @@ mod tests {
         vis.observe(&plane_depth(&cam, 0.48), None, &cam, &pose)
             .unwrap();
         let seen = vis.visible_points();
+        // The depth is exact there: residual 0; 3 mm behind it the residual is 3 mm, and a
+        // second frame's samples count even where an earlier frame saw them.
+        let r = vis
+            .observe(&plane_depth(&cam, 0.483), None, &cam, &pose)
+            .unwrap()
+            .unwrap();
+        assert!((r - 0.003).abs() < 1e-6, "{r}");
+        let r0 = VisibleSurface::from_mesh(&cube, 6000, 1)
+            .unwrap()
+            .observe(&plane_depth(&cam, 0.48), None, &cam, &pose)
+            .unwrap()
+            .unwrap();
+        assert!(r0 < 1e-6, "{r0}");
         // One face of six, give or take the sampling.
         assert!(
             (vis.fraction() - 1.0 / 6.0).abs() < 0.03,
@@ -230,13 +264,15 @@ mod tests {
             seen.iter().all(|p| (p.z + 0.02).abs() < 1e-9),
             "only the front face"
         );
-        assert_eq!(vis.views(), 1);
+        assert_eq!(vis.views(), 2);
 
         // Depth 2 cm off: beyond a 1 cm tolerance nothing more is seen, within 3 cm it is.
         let mut far = VisibleSurface::from_mesh(&cube, 6000, 1).unwrap();
-        far.observe(&plane_depth(&cam, 0.50), None, &cam, &pose)
+        let none = far
+            .observe(&plane_depth(&cam, 0.50), None, &cam, &pose)
             .unwrap();
         assert_eq!(far.fraction(), 0.0);
+        assert_eq!(none, None, "no sample observed: no residual");
         let mut loose = VisibleSurface::from_mesh(&cube, 6000, 1)
             .unwrap()
             .with_tolerance(0.03);

@@ -437,6 +437,11 @@ fn chamfer_against_the_observed_surface_of_a_synthetic_sequence() {
     assert!(v["chamfer_visible_cm"].as_f64().unwrap() < 1e-6, "{v}");
     let f = v["visible_fraction"].as_f64().unwrap();
     assert!(f > 0.1 && f < 0.9, "{v}");
+    // The synthetic depth at its GT poses: within the sensor noise of the GT surface.
+    for key in ["depth_residual_reference_mm", "depth_residual_median_mm"] {
+        let r = v[key].as_f64().unwrap_or(f64::NAN);
+        assert!((0.0..5.0).contains(&r), "{key}: {v}");
+    }
     // Without --visible-from, no such keys.
     let v = json(&sixdope(&base));
     assert!(v.get("chamfer_visible_cm").is_none() && v.get("visible_fraction").is_none());

@@ -88,6 +88,13 @@ struct JsonOut<'a> {
     /// Share of the GT surface the sequence observed (`--visible-from`).
     #[serde(skip_serializing_if = "Option::is_none")]
     visible_fraction: Option<f64>,
+    /// Mean |measured depth - GT surface depth| of the observed samples in the alignment frame
+    /// (`--visible-from`), mm: how far the reference itself is from the depth.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    depth_residual_reference_mm: Option<f64>,
+    /// The same, median over the frames used (`--visible-from`), mm.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    depth_residual_median_mm: Option<f64>,
 }
 
 /// Runs `sixdope eval`.
@@ -150,7 +157,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                         &opts,
                     )
                     .with_context(what)?;
-                    Some((r, vis.fraction()))
+                    let res = vis.depth_residuals();
+                    let mut all: Vec<f64> = res.iter().map(|r| r.1).collect();
+                    all.sort_by(f64::total_cmp);
+                    let median = all.get(all.len() / 2).copied();
+                    let reference = report
+                        .reference_stem
+                        .as_deref()
+                        .and_then(|st| res.iter().find(|r| r.0 == st))
+                        .map(|r| r.1);
+                    Some((r, vis.fraction(), reference, median))
                 }
                 None => None,
             };
@@ -172,13 +188,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             chamfer_cm: chamfer.as_ref().map(|c| c.chamfer_cm),
             chamfer_gt_to_pred_cm: chamfer.as_ref().map(|c| c.gt_to_pred_m * 100.0),
             chamfer_pred_to_gt_cm: chamfer.as_ref().map(|c| c.pred_to_gt_m * 100.0),
-            chamfer_visible_cm: visible.as_ref().map(|(c, _)| c.chamfer_cm),
-            visible_fraction: visible.as_ref().map(|(_, f)| *f),
+            chamfer_visible_cm: visible.as_ref().map(|v| v.0.chamfer_cm),
+            visible_fraction: visible.as_ref().map(|v| v.1),
+            depth_residual_reference_mm: visible.as_ref().and_then(|v| v.2).map(|r| r * 1e3),
+            depth_residual_median_mm: visible.as_ref().and_then(|v| v.3).map(|r| r * 1e3),
         };
         println!("{}", serde_json::to_string(&out)?);
     } else {
         print_table(&args, &report, n_points, chamfer.as_ref());
-        if let Some((c, fraction)) = &visible {
+        if let Some((c, fraction, reference, median)) = &visible {
             println!(
                 "Chamfer distance {:.3} cm with completeness over the observed {:.1} % of the GT \
                  surface ({:.3} cm; accuracy {:.3} cm, against all of it)",
@@ -187,6 +205,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 c.gt_to_pred_m * 100.0,
                 c.pred_to_gt_m * 100.0
             );
+            if let (Some(r), Some(m)) = (reference, median) {
+                println!(
+                    "GT model vs measured depth at the GT poses: {:.2} mm in the alignment frame, \
+                     {:.2} mm median over the frames used (mean |depth - GT surface| of the \
+                     observed samples; a mesh aligned by that frame is off by about as much)",
+                    r * 1e3,
+                    m * 1e3
+                );
+            }
         }
     }
     Ok(())
