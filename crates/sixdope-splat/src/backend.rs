@@ -198,6 +198,8 @@ pub struct CpuBackendWith {
 pub struct CpuSaved {
     proj: Vec<Projected>,
     tiles: Tiles,
+    /// Per tile, the `f32` forward pass's entry set-ups (empty for the `f64` kernels).
+    setups: Vec<Vec<raster32::EntrySetup>>,
     /// Per pixel (row-major over the view): list entries visited and the median splat.
     count: Vec<u32>,
     median_idx: Vec<u32>,
@@ -289,6 +291,7 @@ fn cpu_forward(
         .filter_map(|&(_, idx)| all[idx as usize])
         .collect();
     let tiles = Tiles::build(&proj, w, h);
+    let mut setups = Vec::new();
     let per_tile = match precision {
         Precision::F64 => raster::forward(&proj, &tiles),
         Precision::F32 => {
@@ -303,7 +306,9 @@ fn cpu_forward(
                     raster32::MAX_LIST
                 )));
             }
-            raster32::forward(&proj, &tiles)
+            let (px, su): (Vec<_>, Vec<_>) = raster32::forward(&proj, &tiles).into_iter().unzip();
+            setups = su;
+            px
         }
     };
     let mut color = Image::filled(w, h, [0.0; 3]);
@@ -344,6 +349,7 @@ fn cpu_forward(
         saved: CpuSaved {
             proj,
             tiles,
+            setups,
             count,
             median_idx,
             n_splats: model.len(),
@@ -407,7 +413,7 @@ fn cpu_backward(
     };
     let per_tile = match precision {
         Precision::F64 => raster::backward(&s.proj, tiles, pix),
-        Precision::F32 => raster32::backward(&s.proj, tiles, pix),
+        Precision::F32 => raster32::backward(&s.proj, tiles, &s.setups, pix),
     };
     let per_proj = raster::reduce(tiles, &per_tile, s.proj.len());
     let k = camera.render_matrix();

@@ -283,28 +283,28 @@ pub(crate) fn spans(
     out
 }
 
-/// The set-up of one tile entry, shared by the forward and backward passes (so both skip the
-/// same entries): the first and last tile-image rows `ya..=yb` of the splat's box, its row spans
-/// and its tile-local constants; `None` when its footprint misses the tile (the box may touch the
-/// tile while the footprint does not).
+/// The rows and row spans of one tile entry: the first and last tile rows `ya..=yb` (relative
+/// to the tile) of the splat's box and its spans; `None` when its footprint misses the tile (the
+/// box may touch the tile while the footprint does not). The forward pass computes it for every
+/// entry it visits and hands it to the backward pass, so both skip the same entries and lanes.
+pub(crate) type EntrySetup = Option<(u8, u8, Spans)>;
+
 #[inline(always)]
-fn entry(
-    s: &Projected,
-    x0: usize,
-    y0: usize,
-    x1: usize,
-    y1: usize,
-) -> Option<(usize, usize, Spans, Local)> {
-    let (xa, xb, ya, yb) = clip(s, x0, y0, x1, y1)?;
-    let sp = spans(s, x0, y0, (xa, xb, ya, yb));
+fn setup(s: &Projected, x0: usize, y0: usize, x1: usize, y1: usize) -> EntrySetup {
+    let b = clip(s, x0, y0, x1, y1)?;
+    let sp = spans(s, x0, y0, b);
     if sp.iter().all(|&(lo, hi)| lo > hi) {
         return None;
     }
-    Some((ya, yb, sp, local(s, x0, y0)))
+    Some(((b.2 - y0) as u8, (b.3 - y0) as u8, sp))
 }
 
-/// Forward pass of all tiles; returns per-tile pixel results (row-major within the tile).
-pub(crate) fn forward(proj: &[Projected], tiles: &Tiles) -> Vec<Vec<PixelOut>> {
+/// What the forward pass of one tile gives: its pixels (row-major) and the set-up of each list
+/// entry it visited, in list order.
+pub(crate) type TileForward = (Vec<PixelOut>, Vec<EntrySetup>);
+
+/// Forward pass of all tiles; returns per tile its pixels and entry set-ups ([`TileForward`]).
+pub(crate) fn forward(proj: &[Projected], tiles: &Tiles) -> Vec<TileForward> {
     tiles.par_map(|list, (x0, y0, x1, y1)| forward_tile(proj, list, x0, y0, x1, y1))
 }
 
@@ -318,7 +318,7 @@ fn forward_tile(
     y0: usize,
     x1: usize,
     y1: usize,
-) -> Vec<PixelOut> {
+) -> TileForward {
     let tw = x1 - x0;
     let th = y1 - y0;
     let zero = v(0.0);
@@ -335,15 +335,25 @@ fn forward_tile(
     let mut median_j = [-1.0f32; LEN];
     let mut count = [list.len() as u32; LEN];
     let mut remaining = tw * th;
+    let mut setups: Vec<EntrySetup> = Vec::with_capacity(list.len());
     for (j, &e) in list.iter().enumerate() {
         if remaining == 0 {
             break;
         }
-        let Some((ya, yb, sp, l)) = entry(&proj[e as usize], x0, y0, x1, y1) else {
+        let s = &proj[e as usize];
+        let su = setup(s, x0, y0, x1, y1);
+        setups.push(su);
+        let Some((ya, yb, sp)) = su else {
             continue;
         };
+        let l = local(s, x0, y0);
         let jf = v(j as f32);
-        for (ry, &(xl, xh)) in sp.iter().enumerate().take(yb - y0 + 1).skip(ya - y0) {
+        for (ry, &(xl, xh)) in sp
+            .iter()
+            .enumerate()
+            .take(yb as usize + 1)
+            .skip(ya as usize)
+        {
             let (xl, xh) = (xl as usize, xh as usize);
             if xl > xh {
                 continue;
@@ -420,16 +430,26 @@ fn forward_tile(
             });
         }
     }
-    out
+    (out, setups)
 }
 
 /// Backward pass of all tiles: for each tile, the gradient of each of its list entries.
 /// `pix(x, y)` gives the forward result and the upstream gradient of a pixel.
-pub(crate) fn backward<F>(proj: &[Projected], tiles: &Tiles, pix: F) -> Vec<Vec<ProjGrad>>
+/// `setups[t]` are the entry set-ups of tile `t`'s forward pass ([`TileForward`]).
+pub(crate) fn backward<F>(
+    proj: &[Projected],
+    tiles: &Tiles,
+    setups: &[Vec<EntrySetup>],
+    pix: F,
+) -> Vec<Vec<ProjGrad>>
 where
     F: Fn(usize, usize) -> (PixelOut, PixelGrad) + Sync,
 {
-    tiles.par_map(|list, (x0, y0, x1, y1)| backward_tile(proj, list, x0, y0, x1, y1, &pix))
+    tiles.par_map(|list, (x0, y0, x1, y1)| {
+        let t = (y0 / TILE) * tiles.tiles_x + x0 / TILE;
+        let su = setups.get(t).map_or(&[][..], |v| v.as_slice());
+        backward_tile(proj, list, su, x0, y0, x1, y1, &pix)
+    })
 }
 
 /// Per-pixel constants of the backward pass over one tile (forward outputs and upstream
@@ -502,9 +522,11 @@ where
 /// composite the splat are neutralised (zero alpha, weight and gradient), so the running state
 /// only changes where the forward pass composited.
 #[inline(never)]
+#[allow(clippy::too_many_arguments)]
 fn backward_tile<F>(
     proj: &[Projected],
     list: &[u32],
+    setups: &[EntrySetup],
     x0: usize,
     y0: usize,
     x1: usize,
@@ -525,9 +547,16 @@ where
     let n = max_count.min(list.len());
     for j in (0..n).rev() {
         let s = &proj[list[j] as usize];
-        let Some((ya, yb, sp, l)) = entry(s, x0, y0, x1, y1) else {
+        // The forward pass's set-up (it visited every entry a pixel's count reaches); computed
+        // afresh only for a render whose set-ups were not kept.
+        let su = match setups.get(j) {
+            Some(su) => *su,
+            None => setup(s, x0, y0, x1, y1),
+        };
+        let Some((ya, yb, sp)) = su else {
             continue;
         };
+        let l = local(s, x0, y0);
         let jf = v(j as f32);
         let mut a_color = [zero; 3];
         let mut a_normal = [zero; 3];
@@ -538,7 +567,12 @@ where
         let mut a_b = [zero; 3];
         let mut a_c = [zero; 3];
         let mut touched = false;
-        for (ry, &(xl, xh)) in sp.iter().enumerate().take(yb - y0 + 1).skip(ya - y0) {
+        for (ry, &(xl, xh)) in sp
+            .iter()
+            .enumerate()
+            .take(yb as usize + 1)
+            .skip(ya as usize)
+        {
             let (xl, xh) = (xl as usize, xh as usize);
             if xl > xh {
                 continue;
