@@ -3,6 +3,7 @@
 //! backend implements the same trait with its own saved state and slots in without touching
 //! callers.
 
+use rayon::prelude::*;
 use sixdope_geom::{Image, Vec6};
 
 use crate::SplatError;
@@ -280,14 +281,15 @@ fn cpu_forward(
     // then gather, rather than moving the large `Projected` records around.
     // Visible depths are at least NEAR_PLANE > 0, and the bits of positive finite floats order
     // as the floats do, so integer keys give the same order as comparing the depths.
+    // Sort and gather on every core (a tenth of a 20k-splat forward pass when sequential).
     let mut keys: Vec<(u64, u32)> = all
         .iter()
         .flatten()
         .map(|p| (p.depth.to_bits(), p.idx))
         .collect();
-    keys.sort_unstable();
+    keys.par_sort_unstable();
     let proj: Vec<Projected> = keys
-        .iter()
+        .par_iter()
         .filter_map(|&(_, idx)| all[idx as usize])
         .collect();
     let tiles = Tiles::build(&proj, w, h);
@@ -418,7 +420,6 @@ fn cpu_backward(
     let per_proj = raster::reduce(tiles, &per_tile, s.proj.len());
     let k = camera.render_matrix();
     let pose = camera.t_cam_world();
-    use rayon::prelude::*;
     let results: Vec<(ParamGrad, [f64; 6])> = s
         .proj
         .par_iter()
