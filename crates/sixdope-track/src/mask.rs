@@ -604,7 +604,12 @@ fn neighbours4(
 
 /// Fills the enclosed holes (non-mask pieces not touching `rect`'s border) of at most
 /// `max_hole` pixels.
-fn fill_holes(mask: &mut [bool], w: usize, rect: (usize, usize, usize, usize), max_hole: usize) {
+pub(crate) fn fill_holes(
+    mask: &mut [bool],
+    w: usize,
+    rect: (usize, usize, usize, usize),
+    max_hole: usize,
+) {
     for (px, border) in pieces(mask, w, rect, false) {
         if !border && px.len() <= max_hole {
             for i in px {

@@ -581,40 +581,11 @@ pub const EMPTY_BELOW_ALPHA: f32 = 0.05;
 /// shell (looking through a part no keyframe saw), which are inside the object, not free space.
 fn fill_enclosed(alpha: &mut Image<f32>, thr: f32) {
     let (w, h) = alpha.size();
-    let mut outside = vec![false; w * h];
-    let mut stack: Vec<(usize, usize)> = Vec::new();
-    for x in 0..w {
-        stack.push((x, 0));
-        stack.push((x, h - 1));
-    }
-    for y in 0..h {
-        stack.push((0, y));
-        stack.push((w - 1, y));
-    }
-    while let Some((x, y)) = stack.pop() {
-        let i = x + w * y;
-        if outside[i] || alpha[(x, y)] >= thr {
-            continue;
-        }
-        outside[i] = true;
-        if x > 0 {
-            stack.push((x - 1, y));
-        }
-        if x + 1 < w {
-            stack.push((x + 1, y));
-        }
-        if y > 0 {
-            stack.push((x, y - 1));
-        }
-        if y + 1 < h {
-            stack.push((x, y + 1));
-        }
-    }
-    for y in 0..h {
-        for x in 0..w {
-            if !outside[x + w * y] && alpha[(x, y)] < thr {
-                alpha[(x, y)] = 1.0;
-            }
+    let mut inside: Vec<bool> = alpha.as_slice().iter().map(|&a| a >= thr).collect();
+    crate::mask::fill_holes(&mut inside, w, (0, 0, w, h), w * h);
+    for (a, &m) in alpha.as_mut_slice().iter_mut().zip(&inside) {
+        if m && *a < thr {
+            *a = 1.0;
         }
     }
 }
