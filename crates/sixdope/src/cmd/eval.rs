@@ -158,9 +158,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     )
                     .with_context(what)?;
                     let res = vis.depth_residuals();
-                    let mut all: Vec<f64> = res.iter().map(|r| r.1).collect();
-                    all.sort_by(f64::total_cmp);
-                    let median = all.get(all.len() / 2).copied();
+                    let all: Vec<f64> = res.iter().map(|r| r.1).collect();
+                    let median = (!all.is_empty()).then(|| super::track::median(&all));
                     let reference = report
                         .reference_stem
                         .as_deref()

@@ -781,7 +781,8 @@ pub struct RunOutput {
     pub seq: Option<Box<dyn Sequence>>,
 }
 
-fn median(v: &[f64]) -> f64 {
+/// The upper median of `v` (0 when empty).
+pub(crate) fn median(v: &[f64]) -> f64 {
     if v.is_empty() {
         return 0.0;
     }
