@@ -278,13 +278,19 @@ impl TsdfVolume {
     /// vertex colours when colour was fused (black where neither sample of a vertex's grid edge
     /// got colour); empty when nothing was observed. Write it with `sixdope_io::mesh::write_ply`.
     pub fn extract_mesh(&self) -> TriMesh {
+        self.polygonise(&self.tsdf, Some(0.999))
+    }
+
+    /// Marching cubes over `values` (one per sample, on this volume's grid) with this volume's
+    /// colours.
+    fn polygonise(&self, values: &[f32], discontinuity_abs: Option<f32>) -> TriMesh {
         let grid = ScalarGrid {
             dims: self.dims,
             origin: self.origin,
             spacing: self.voxel_m,
-            values: &self.tsdf,
+            values,
             colors: (!self.color.is_empty()).then_some(&self.color[..]),
-            discontinuity_abs: Some(0.999),
+            discontinuity_abs,
         };
         // The buffers match the dims by construction, so this cannot fail.
         marching_cubes(&grid).unwrap_or_default()
@@ -318,17 +324,9 @@ impl TsdfVolume {
                 }
             })
             .collect();
-        let grid = ScalarGrid {
-            dims: self.dims,
-            origin: self.origin,
-            spacing: self.voxel_m,
-            values: &values,
-            colors: (!self.color.is_empty()).then_some(&self.color[..]),
-            // Closed, every sign change is a surface: a truncated `-1` next to carved `+1` is
-            // the object's boundary where a view's depth ended and another's silhouette began.
-            discontinuity_abs: None,
-        };
-        marching_cubes(&grid).unwrap_or_default()
+        // Closed, every sign change is a surface: a truncated `-1` next to carved `+1` is the
+        // object's boundary where a view's depth ended and another's silhouette began.
+        self.polygonise(&values, None)
     }
 }
 
