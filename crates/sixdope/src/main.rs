@@ -9,8 +9,8 @@ mod cmd;
 mod report;
 
 /// mimalloc instead of glibc's malloc: glibc returns the rasterizer's large per-render buffers to
-/// the kernel and page-faults them back in on the next render (measured: 20k-splat forward +
-/// backward 27.8 -> 22.7 ms best of 40 with glibc told to keep them).
+/// the kernel and page-faults them back in on the next render (measured with the splat crate's
+/// `raster_timing` example: 20k-splat forward + backward 33.9-35.2 -> 29.6-29.9 ms mean of 40).
 #[global_allocator]
 static ALLOC: mimalloc::MiMalloc = mimalloc::MiMalloc;
 #[cfg(feature = "rerun")]
