@@ -33,6 +33,13 @@ pub struct FeatureConfig {
     pub octave_layers: usize,
     /// Use `kornia-imgproc`'s faster approximate Gaussian blur in the SIFT pyramid.
     pub fast_blur: bool,
+    /// Keypoints whose descriptor region reaches an occluder are dropped: a sample this many
+    /// keypoint radii away (eight directions) that lies outside the mask with valid depth at
+    /// least `occluder_gap` metres in front of the keypoint. Corners where the occluder's edge
+    /// crosses the object's texture move with the occluder, not the object. 0 turns it off.
+    pub occluder_radii: f32,
+    /// See `occluder_radii`, metres.
+    pub occluder_gap: f32,
 }
 
 impl Default for FeatureConfig {
@@ -48,6 +55,8 @@ impl Default for FeatureConfig {
             max_octaves: 4,
             octave_layers: 3,
             fast_blur: true,
+            occluder_radii: 1.0,
+            occluder_gap: 0.01,
         }
     }
 }
@@ -174,6 +183,39 @@ pub fn normal_at(
     Some(if n.dot(&c) > 0.0 { -n } else { n })
 }
 
+/// Whether one of eight samples `r` pixels around `(x, y)` lies outside `mask` with valid depth
+/// below `z_front` (something in front of the object there).
+fn next_to_occluder(
+    depth: &Image<f32>,
+    mask: &Image<bool>,
+    x: usize,
+    y: usize,
+    z_front: f32,
+    r: f32,
+) -> bool {
+    let (w, h) = depth.size();
+    const D: f32 = std::f32::consts::FRAC_1_SQRT_2;
+    const DIRS: [(f32, f32); 8] = [
+        (1.0, 0.0),
+        (D, D),
+        (0.0, 1.0),
+        (-D, D),
+        (-1.0, 0.0),
+        (-D, -D),
+        (0.0, -1.0),
+        (D, -D),
+    ];
+    DIRS.iter().any(|&(dx, dy)| {
+        let (sx, sy) = ((x as f32 + dx * r).round(), (y as f32 + dy * r).round());
+        if sx < 0.0 || sy < 0.0 || sx >= w as f32 || sy >= h as f32 {
+            return false;
+        }
+        let (sx, sy) = (sx as usize, sy as usize);
+        let d = depth[(sx, sy)];
+        !mask[(sx, sy)] && valid_depth(d) && d < z_front
+    })
+}
+
 /// Reusable feature extractor (holds the SIFT scratch buffers between frames).
 #[derive(Default)]
 pub struct FeatureExtractor {
@@ -271,6 +313,12 @@ impl FeatureExtractor {
             }
             if (hi - lo).is_nan() || hi - lo > cfg.max_depth_spread {
                 continue;
+            }
+            if cfg.occluder_radii > 0.0 {
+                let r = cfg.occluder_radii * 0.5 * kp.size * factor as f32;
+                if next_to_occluder(depth, mask, xi, yi, z - cfg.occluder_gap, r) {
+                    continue;
+                }
             }
             let n = normal_at(depth, cam, xi, yi, cfg.normal_step).unwrap_or_else(Vec3::zeros);
             let Some(d) = feats.descriptors.get(i * DESCR_LEN..(i + 1) * DESCR_LEN) else {
@@ -387,6 +435,29 @@ pub fn match_guided(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn occluder_in_front_is_found_background_behind_is_not() {
+        // Object (mask) on the left half at 0.5 m; the right half is either an occluder at 0.4 m
+        // or background at 0.8 m, or a depth hole.
+        let mask = Image::from_fn(40, 40, |x, _| x < 20);
+        for (right, expect) in [(0.4f32, true), (0.8, false), (0.0, false)] {
+            let depth = Image::from_fn(40, 40, |x, _| if x < 20 { 0.5 } else { right });
+            // A keypoint 4 px from the edge: reached with radius 6, not with radius 3.
+            assert_eq!(
+                next_to_occluder(&depth, &mask, 15, 20, 0.49, 6.0),
+                expect,
+                "right side at {right} m"
+            );
+            assert!(!next_to_occluder(&depth, &mask, 15, 20, 0.49, 3.0));
+        }
+        // Samples past the image border do not count (everything in the image is in front, but
+        // the samples inside the image lie in the mask).
+        let depth = Image::filled(40, 40, 0.4f32);
+        let corner = Image::from_fn(40, 40, |x, y| x < 10 && y < 10);
+        assert!(!next_to_occluder(&depth, &corner, 1, 1, 0.49, 6.0));
+        assert!(next_to_occluder(&depth, &corner, 5, 5, 0.49, 6.0));
+    }
 
     /// A textured plane (a pattern of blobs) at depth 0.6 m, and the same scene rotated in plane.
     fn scene(angle: f64) -> (Image<[u8; 3]>, Image<f32>, Image<bool>, PinholeCamera) {
