@@ -11,7 +11,7 @@
 
 use std::time::Instant;
 
-use sixdope_geom::{Image, ObjectInCamera, PinholeCamera, Se3, Transform, Vec3};
+use sixdope_geom::{Image, ObjectInCamera, PinholeCamera, Se3, Transform, Vec3, so3};
 
 use crate::TrackError;
 use crate::features::{FeatureConfig, FeatureExtractor, match_features, match_guided};
@@ -120,6 +120,19 @@ pub struct TrackerConfig {
     /// inliers this many times in a row (after an occlusion or a texture-poor stretch the pose
     /// may still be settling).
     pub keyframe_settle: usize,
+    /// Re-anchoring after a stretch without keyframe support: when the previous frame's best
+    /// feature edge to a keyframe had fewer inliers than this, the new frame is also matched
+    /// (unguided) against every keyframe. A keyframe that RANSAC-agrees with at least
+    /// `reloc_min_inliers` features on a pose more than `reanchor_min_deg` / `reanchor_min_m`
+    /// away from the frame's estimate, of whose matches that estimate explains fewer than half,
+    /// replaces it (and the previous frame leaves the graph). Frame-to-frame tracking through an
+    /// occlusion or a texture-poor stretch can turn the object the wrong way while only dense
+    /// geometry is left; once the texture is back, only the keyframes can tell. 0 turns it off.
+    pub reanchor_below_inliers: usize,
+    /// See `reanchor_below_inliers`: smallest rotation change that counts, degrees.
+    pub reanchor_min_deg: f64,
+    /// See `reanchor_below_inliers`: smallest move of the object origin that counts, metres.
+    pub reanchor_min_m: f64,
 }
 
 impl Default for TrackerConfig {
@@ -157,6 +170,9 @@ impl Default for TrackerConfig {
             keyframe_min_edge_inliers: 8,
             keyframe_min_agreeing: 1,
             keyframe_settle: 3,
+            reanchor_below_inliers: 8,
+            reanchor_min_deg: 10.0,
+            reanchor_min_m: 0.02,
         }
     }
 }
@@ -225,6 +241,9 @@ pub struct TrackResult {
     pub ms_graph: f64,
     /// Why the frame is lost, when it is.
     pub reason: Option<String>,
+    /// `true` when a keyframe overruled the frame-to-frame estimate (re-anchoring, see
+    /// [`TrackerConfig::reanchor_below_inliers`]).
+    pub reanchored: bool,
 }
 
 /// Feature matches between two keyframes: `(id_a, id_b, (point in a, point in b) pairs, weights)`.
@@ -262,6 +281,9 @@ pub struct Tracker {
     bridges: Vec<Bridge>,
     /// Frames tracked in a row with at least `keyframe_min_inliers` inliers.
     good_run: usize,
+    /// Inliers of the last tracked frame's best feature edge to a keyframe (see
+    /// `TrackerConfig::reanchor_below_inliers`).
+    last_kf_edge_inliers: usize,
 }
 
 /// A tracked frame kept (pose and feature matches only) in the global keyframe graph because it
@@ -293,6 +315,7 @@ impl Tracker {
             has_loop: false,
             bridges: Vec::new(),
             good_run: 0,
+            last_kf_edge_inliers: usize::MAX,
         }
     }
 
@@ -362,6 +385,7 @@ impl Tracker {
             ms_match: 0.0,
             ms_graph: 0.0,
             reason: Some(reason),
+            reanchored: false,
         }
     }
 
@@ -466,7 +490,7 @@ impl Tracker {
         let mut min_support = self.cfg.min_support;
         // A second start for the graph (the previous pose) when the first is a prediction.
         let mut alt_init: Option<Se3> = None;
-        let (init_pose, _, prev_edge) = match init {
+        let (mut init_pose, _, mut prev_edge) = match init {
             Some(x) => x,
             None => match (&self.prev, was_lost, self.last_good) {
                 (Some((_, p)), false, _) => match self.velocity {
@@ -490,6 +514,17 @@ impl Tracker {
                 _ => return self.lost(t0, "no keyframe matched".into()),
             },
         };
+        // 1b. After a stretch without keyframe support, ask every keyframe.
+        let mut reanchored = false;
+        if !was_lost
+            && self.last_kf_edge_inliers < self.cfg.reanchor_below_inliers
+            && let Some(p) = self.reanchor(&obs, &init_pose)
+        {
+            init_pose = p;
+            prev_edge = None;
+            alt_init = None;
+            reanchored = true;
+        }
         // 2. Keyframes for the graph, by visibility from the initial pose.
         let mut sel = self
             .pool
@@ -513,6 +548,7 @@ impl Tracker {
         if let Some((pobs, ppose)) = &self.prev
             && !prev_is_kf
             && self.cfg.prev_in_graph
+            && !reanchored
         {
             nodes.push(GraphNode {
                 pose: *ppose,
@@ -734,7 +770,15 @@ impl Tracker {
         }
         let nfeat = obs.features.len();
         let keyframes_used = sel.iter().map(|&k| self.pool.keyframes[k].id).collect();
+        self.last_kf_edge_inliers = edges
+            .iter()
+            .filter(|e| e.i == 0 && kf_nodes.iter().any(|(n, _)| *n == e.j))
+            .map(|e| e.pairs.len())
+            .max()
+            .unwrap_or(0);
         self.velocity = match (self.last_good, was_lost) {
+            // The jump of a re-anchoring is no motion.
+            _ if reanchored => None,
             (Some(last), false) if inliers >= self.cfg.velocity_min_inliers => {
                 Some(pose * last.inverse())
             }
@@ -758,6 +802,7 @@ impl Tracker {
             ms_match: (t_graph - t_obs).as_secs_f64() * 1e3 - ms_opt,
             ms_graph: ms_opt,
             reason: None,
+            reanchored,
         }
     }
 
@@ -788,6 +833,7 @@ impl Tracker {
             ms_match: 0.0,
             ms_graph: 0.0,
             reason: None,
+            reanchored: false,
         }
     }
 
@@ -908,6 +954,29 @@ impl Tracker {
         }
     }
 
+    /// Re-anchoring (see `TrackerConfig::reanchor_below_inliers`): the pose `T_obj_cam` that the
+    /// keyframe agreeing with the most of `obs`'s features gives, when it overrules `estimate`
+    /// ([`overrules`]).
+    fn reanchor(&self, obs: &Observation, estimate: &Se3) -> Option<Se3> {
+        let min_inl = self.cfg.reloc_min_inliers;
+        if obs.features.len() < min_inl {
+            return None;
+        }
+        let mut best: Option<(&Keyframe, RansacPairs)> = None;
+        for kf in &self.pool.keyframes {
+            let m = match_features(&obs.features, &kf.obs.features, self.cfg.match_ratio);
+            if let Some(r) = self.ransac_pairs(obs, &kf.obs, &m, min_inl)
+                && best.as_ref().is_none_or(|b| r.1.len() > b.1.1.len())
+            {
+                best = Some((kf, r));
+            }
+        }
+        let (kf, (t_kf_new, pairs, _)) = best?;
+        let pose = kf.pose * t_kf_new;
+        let kf_pose = kf.pose;
+        overrules(estimate, &pose, &kf_pose, &pairs, &self.cfg).then_some(pose)
+    }
+
     /// Point pairs of matches `(index in a, index in b)` and their pose-graph weights (product
     /// of the two ends' frontal weights).
     fn weighted_pairs(
@@ -968,6 +1037,33 @@ impl Tracker {
     }
 }
 
+/// Whether a keyframe's RANSAC pose `candidate` (`T_obj_cam` of the new frame, from `pairs` =
+/// (point in the new frame, point in the keyframe at `kf_pose`), camera frames) should replace
+/// the frame's `estimate`: it differs by more than `reanchor_min_deg` or `reanchor_min_m` (the
+/// object origin in the camera), and `estimate` brings fewer than half of the pairs within
+/// RANSAC's inlier distance of each other.
+fn overrules(
+    estimate: &Se3,
+    candidate: &Se3,
+    kf_pose: &Se3,
+    pairs: &[(Vec3, Vec3)],
+    cfg: &TrackerConfig,
+) -> bool {
+    let rot = so3::angle_between(&estimate.rotation, &candidate.rotation).to_degrees();
+    let moved = (estimate.inverse().translation - candidate.inverse().translation).norm();
+    if rot < cfg.reanchor_min_deg && moved < cfg.reanchor_min_m {
+        return false;
+    }
+    let d2 = cfg.ransac.inlier_dist * cfg.ransac.inlier_dist;
+    let explained = pairs
+        .iter()
+        .filter(|(a, b)| {
+            (estimate.transform_point(a) - kf_pose.transform_point(b)).norm_squared() <= d2
+        })
+        .count();
+    2 * explained < pairs.len()
+}
+
 fn to_output(t_obj_cam: &Se3) -> ObjectInCamera {
     Transform::from_se3(t_obj_cam.inverse())
 }
@@ -999,6 +1095,53 @@ pub fn robust_centre(points: &[Vec3]) -> Option<Vec3> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_keyframe_overrules_only_a_distant_estimate_that_misses_its_matches() {
+        let cfg = TrackerConfig::default();
+        // Object points on a can-like cylinder (radius 3.4 cm about the object z axis).
+        let pts: Vec<Vec3> = (0..20)
+            .map(|k| {
+                let a = k as f64 * 0.3;
+                Vec3::new(0.034 * a.cos(), 0.034 * a.sin(), -0.04 + 0.004 * k as f64)
+            })
+            .collect();
+        // Camera in object, `yaw` radians about the object's axis.
+        let cam_in_obj = |yaw: f64| {
+            Se3::new(so3::exp(&Vec3::new(0.0, 0.0, yaw)), Vec3::zeros())
+                * Se3::new(
+                    so3::exp(&Vec3::new(1.2, 0.0, 0.0)),
+                    Vec3::new(0.0, -0.5, 0.3),
+                )
+        };
+        let pairs_of = |pts: &[Vec3], frame: &Se3, kf: &Se3| -> Vec<(Vec3, Vec3)> {
+            pts.iter()
+                .map(|p| {
+                    (
+                        frame.inverse().transform_point(p),
+                        kf.inverse().transform_point(p),
+                    )
+                })
+                .collect()
+        };
+        let truth = cam_in_obj(0.0);
+        let kf = cam_in_obj(0.4);
+        let pairs = pairs_of(&pts, &truth, &kf);
+        // The same pose, or one 5 degrees off: nothing to re-anchor.
+        assert!(!overrules(&truth, &truth, &kf, &pairs, &cfg));
+        assert!(!overrules(&cam_in_obj(0.087), &truth, &kf, &pairs, &cfg));
+        // Spun 40 degrees about the axis (what dense geometry cannot see): overruled.
+        assert!(overrules(&cam_in_obj(0.7), &truth, &kf, &pairs, &cfg));
+        // As far off, but the estimate explains the matches (points on the axis): kept.
+        let axis: Vec<Vec3> = (0..10)
+            .map(|k| Vec3::new(0.0, 0.0, 0.01 * k as f64))
+            .collect();
+        let on_axis = pairs_of(&axis, &truth, &kf);
+        assert!(!overrules(&cam_in_obj(0.7), &truth, &kf, &on_axis, &cfg));
+        // Moved 3 cm, no rotation: overruled.
+        let shifted = Se3::from_translation(Vec3::new(0.03, 0.0, 0.0)) * truth;
+        assert!(overrules(&shifted, &truth, &kf, &pairs, &cfg));
+    }
 
     #[test]
     fn first_frame_defines_the_object_and_keyframe_api_checks_ids() {

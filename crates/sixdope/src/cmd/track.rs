@@ -1195,6 +1195,7 @@ pub fn track_sequence_with_masks(
                     "ms_match": (res.ms_match * 100.0).round() / 100.0,
                     "ms_graph": (res.ms_graph * 100.0).round() / 100.0,
                     "reason": res.reason,
+                    "reanchored": res.reanchored,
                 });
                 if let (Some(serde_json::Value::Object(m)), Some(l)) =
                     (mask_fields, line.as_object_mut())
