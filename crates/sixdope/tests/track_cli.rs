@@ -29,9 +29,13 @@ fn tracks_a_synthetic_box_and_writes_every_output() {
     for (line, stem) in r.log.iter().zip(&st) {
         assert_eq!(line["stem"], stem.as_str());
         assert_eq!(line["status"], "ok", "{line}");
+        assert!(line["reanchored"].is_boolean(), "{line}");
         assert!(out.join("poses").join(format!("{stem}.txt")).is_file());
     }
     assert_eq!(r.summary["frames"], 30);
+    // Re-anchorings are counted (the per-frame flags summed).
+    let flagged = r.log.iter().filter(|l| l["reanchored"] == true).count() as u64;
+    assert_eq!(r.summary["reanchored"].as_u64(), Some(flagged));
     assert!(r.summary["keyframes"].as_u64().unwrap() >= 1);
     assert!(r.summary["mean_ms"].as_f64().unwrap() > 0.0);
     let auc = adds_auc(&r.stdout);

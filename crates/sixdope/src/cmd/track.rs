@@ -417,6 +417,9 @@ pub struct Summary {
     pub ok: usize,
     /// Frames re-localized after being lost.
     pub relocalized: usize,
+    /// Tracked frames whose frame-to-frame estimate a keyframe overruled (re-anchoring, see
+    /// `TrackerConfig::reanchor_below_inliers`; `"reanchored"` in `track.jsonl`).
+    pub reanchored: usize,
     /// Stems of the lost frames.
     pub lost_frames: Vec<String>,
     /// Stems of frames whose files could not be read.
@@ -907,6 +910,7 @@ pub fn track_sequence_with_masks(
         frames: 0,
         ok: 0,
         relocalized: 0,
+        reanchored: 0,
         lost_frames: Vec::new(),
         skipped_frames: Vec::new(),
         keyframes: 0,
@@ -1156,6 +1160,7 @@ pub fn track_sequence_with_masks(
                     }
                 };
                 summary.frames += 1;
+                summary.reanchored += usize::from(res.reanchored);
                 match (status_str, res.status) {
                     ("skipped", _) => {}
                     (_, TrackStatus::Ok) => summary.ok += 1,
@@ -1445,11 +1450,12 @@ pub fn run(mut args: Args) -> anyhow::Result<()> {
     let mut evaluation = None;
     let s = &mut out.summary;
     println!(
-        "{}: {} frames, {} ok, {} relocalized, {} lost, {} skipped, {} keyframes, {:.1} ms/frame mean ({:.1} median, {:.1} wall incl. decoding)",
+        "{}: {} frames, {} ok, {} relocalized, {} re-anchored, {} lost, {} skipped, {} keyframes, {:.1} ms/frame mean ({:.1} median, {:.1} wall incl. decoding)",
         s.sequence,
         s.frames,
         s.ok,
         s.relocalized,
+        s.reanchored,
         s.lost_frames.len(),
         s.skipped_frames.len(),
         s.keyframes,
