@@ -470,18 +470,8 @@ impl Tracker {
                 c.truncate(self.cfg.graph_keyframes + 2);
                 (c, self.cfg.ransac.min_inliers)
             };
-            let mut best: Option<(Se3, usize)> = None;
-            for k in cands {
-                let kf = &self.pool.keyframes[k];
-                let m = match_features(&obs.features, &kf.obs.features, self.cfg.match_ratio);
-                if let Some((t, pairs, _)) = self.ransac_pairs(&obs, &kf.obs, &m, min_inl)
-                    && best.as_ref().is_none_or(|b| pairs.len() > b.1)
-                {
-                    best = Some((kf.pose * t, pairs.len()));
-                }
-            }
-            if let Some((p, n)) = best {
-                init = Some((p, n, None));
+            if let Some((k, (t, pairs, _))) = self.best_keyframe_match(&obs, cands, min_inl) {
+                init = Some((self.pool.keyframes[k].pose * t, pairs.len(), None));
             }
         }
         // Without a feature estimate, the dense alignment starts from the previous pose
@@ -686,13 +676,15 @@ impl Tracker {
             TrackStatus::Ok
         };
         let mut keyframe = false;
-        let agreeing = edges
+        // Inliers of each feature edge between the new frame and a keyframe.
+        let kf_edge_inliers: Vec<usize> = edges
             .iter()
-            .filter(|e| {
-                e.i == 0
-                    && kf_nodes.iter().any(|(n, _)| *n == e.j)
-                    && e.pairs.len() >= self.cfg.keyframe_min_edge_inliers
-            })
+            .filter(|e| e.i == 0 && kf_nodes.iter().any(|(n, _)| *n == e.j))
+            .map(|e| e.pairs.len())
+            .collect();
+        let agreeing = kf_edge_inliers
+            .iter()
+            .filter(|&&n| n >= self.cfg.keyframe_min_edge_inliers)
             .count();
         if support >= self.cfg.keyframe_min_support
             && agreeing >= self.pool.len().min(self.cfg.keyframe_min_agreeing)
@@ -770,12 +762,7 @@ impl Tracker {
         }
         let nfeat = obs.features.len();
         let keyframes_used = sel.iter().map(|&k| self.pool.keyframes[k].id).collect();
-        self.last_kf_edge_inliers = edges
-            .iter()
-            .filter(|e| e.i == 0 && kf_nodes.iter().any(|(n, _)| *n == e.j))
-            .map(|e| e.pairs.len())
-            .max()
-            .unwrap_or(0);
+        self.last_kf_edge_inliers = kf_edge_inliers.iter().copied().max().unwrap_or(0);
         self.velocity = match (self.last_good, was_lost) {
             // The jump of a re-anchoring is no motion.
             _ if reanchored => None,
@@ -962,19 +949,33 @@ impl Tracker {
         if obs.features.len() < min_inl {
             return None;
         }
-        let mut best: Option<(&Keyframe, RansacPairs)> = None;
-        for kf in &self.pool.keyframes {
+        let (k, (t_kf_new, pairs, _)) =
+            self.best_keyframe_match(obs, 0..self.pool.len(), min_inl)?;
+        let kf_pose = self.pool.keyframes[k].pose;
+        let pose = kf_pose * t_kf_new;
+        overrules(estimate, &pose, &kf_pose, &pairs, &self.cfg).then_some(pose)
+    }
+
+    /// The keyframe among `candidates` (pool positions, tried in order) whose unguided feature
+    /// matches with `obs` give the most RANSAC inliers (at least `min_inliers`; the first of
+    /// equals), with RANSAC's answer (`T_kf_new`, inlier pairs, weights).
+    fn best_keyframe_match(
+        &self,
+        obs: &Observation,
+        candidates: impl IntoIterator<Item = usize>,
+        min_inliers: usize,
+    ) -> Option<(usize, RansacPairs)> {
+        let mut best: Option<(usize, RansacPairs)> = None;
+        for k in candidates {
+            let kf = &self.pool.keyframes[k];
             let m = match_features(&obs.features, &kf.obs.features, self.cfg.match_ratio);
-            if let Some(r) = self.ransac_pairs(obs, &kf.obs, &m, min_inl)
+            if let Some(r) = self.ransac_pairs(obs, &kf.obs, &m, min_inliers)
                 && best.as_ref().is_none_or(|b| r.1.len() > b.1.1.len())
             {
-                best = Some((kf, r));
+                best = Some((k, r));
             }
         }
-        let (kf, (t_kf_new, pairs, _)) = best?;
-        let pose = kf.pose * t_kf_new;
-        let kf_pose = kf.pose;
-        overrules(estimate, &pose, &kf_pose, &pairs, &self.cfg).then_some(pose)
+        best
     }
 
     /// Point pairs of matches `(index in a, index in b)` and their pose-graph weights (product
