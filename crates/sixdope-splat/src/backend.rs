@@ -8,6 +8,7 @@ use sixdope_geom::{Image, Vec6};
 
 use crate::SplatError;
 use crate::camera::RenderCamera;
+use crate::footprint::{self, Footprints};
 use crate::model::{SplatGrads, SplatModel};
 use crate::project::{self, ParamGrad, Projected};
 use crate::raster::{self, PixelGrad, PixelOut, Tiles};
@@ -199,8 +200,8 @@ pub struct CpuBackendWith {
 pub struct CpuSaved {
     proj: Vec<Projected>,
     tiles: Tiles,
-    /// Per tile, the `f32` forward pass's entry set-ups (empty for the `f64` kernels).
-    setups: Vec<Vec<raster32::EntrySetup>>,
+    /// Row spans and cofactor planes of the projected splats.
+    footprints: Footprints,
     /// Per pixel (row-major over the view): list entries visited and the median splat.
     count: Vec<u32>,
     median_idx: Vec<u32>,
@@ -274,6 +275,13 @@ fn cpu_forward(
     model.validate()?;
     let view = camera.view();
     let (w, h) = (view.width, view.height);
+    if w > footprint::MAX_SIDE || h > footprint::MAX_SIDE {
+        return Err(SplatError::BadCamera(format!(
+            "the view is {w}x{h}; the rasterizer renders views of at most {0}x{0} pixels \
+             (render a region of interest)",
+            footprint::MAX_SIDE
+        )));
+    }
     let k = camera.render_matrix();
     let pose = camera.t_cam_world();
     let all = project::project_all(model, &k, &pose.rotation, &pose.translation, w, h);
@@ -282,20 +290,19 @@ fn cpu_forward(
     // Visible depths are at least NEAR_PLANE > 0, and the bits of positive finite floats order
     // as the floats do, so integer keys give the same order as comparing the depths.
     // Sort and gather on every core (a tenth of a 20k-splat forward pass when sequential).
-    let mut keys: Vec<(u64, u32)> = all
-        .iter()
-        .flatten()
-        .map(|p| (p.depth.to_bits(), p.idx))
-        .collect();
+    let mut keys: Vec<(u64, u32)> = Vec::with_capacity(all.len());
+    keys.extend(all.iter().flatten().map(|p| (p.depth.to_bits(), p.idx)));
     keys.par_sort_unstable();
+    // Every key names a projected splat (the default is never used); an indexed map writes the
+    // records in place, where a `filter_map` would grow and concatenate per-job vectors.
     let proj: Vec<Projected> = keys
         .par_iter()
-        .filter_map(|&(_, idx)| all[idx as usize])
+        .map(|&(_, idx)| all[idx as usize].unwrap_or_default())
         .collect();
     let tiles = Tiles::build(&proj, w, h);
-    let mut setups = Vec::new();
+    let footprints = Footprints::build(&proj);
     let per_tile = match precision {
-        Precision::F64 => raster::forward(&proj, &tiles),
+        Precision::F64 => raster::forward(&proj, &footprints, &tiles),
         Precision::F32 => {
             let longest = (0..tiles.n_tiles())
                 .map(|t| tiles.offsets[t + 1] - tiles.offsets[t])
@@ -308,9 +315,7 @@ fn cpu_forward(
                     raster32::MAX_LIST
                 )));
             }
-            let (px, su): (Vec<_>, Vec<_>) = raster32::forward(&proj, &tiles).into_iter().unzip();
-            setups = su;
-            px
+            raster32::forward(&proj, &footprints, &tiles)
         }
     };
     let mut color = Image::filled(w, h, [0.0; 3]);
@@ -351,7 +356,7 @@ fn cpu_forward(
         saved: CpuSaved {
             proj,
             tiles,
-            setups,
+            footprints,
             count,
             median_idx,
             n_splats: model.len(),
@@ -414,8 +419,8 @@ fn cpu_backward(
         (po, pg)
     };
     let per_tile = match precision {
-        Precision::F64 => raster::backward(&s.proj, tiles, pix),
-        Precision::F32 => raster32::backward(&s.proj, tiles, &s.setups, pix),
+        Precision::F64 => raster::backward(&s.proj, &s.footprints, tiles, pix),
+        Precision::F32 => raster32::backward(&s.proj, &s.footprints, tiles, pix),
     };
     let per_proj = raster::reduce(tiles, &per_tile, s.proj.len());
     let k = camera.render_matrix();

@@ -41,8 +41,8 @@
 //! # Performance
 //! Work is proportional to the number of composited splat-pixel pairs: per tile, splats are
 //! visited in depth order and each only over the pixels of its exact cut-off span (the chord of
-//! the `alpha = 1/255` conic and of the 2D filter circle on every row, computed four rows at a
-//! time), so almost every visit composites ([`CpuSaved::work`] counts them: the 20k-splat
+//! the `alpha = 1/255` conic and of the 2D filter circle on every row, computed once per splat
+//! and render, four rows at a time, and shared by every tile the splat reaches), so almost every visit composites ([`CpuSaved::work`] counts them: the 20k-splat
 //! benchmark object has 1.13 M candidate visits and 0.89 M composited pairs, about 48 splats per
 //! covered pixel; the 100k-splat 640x480 scene 16.0 M and 13.9 M). The inner loops run a row's
 //! pixels in SIMD lanes of the safe crate `wide` (AVX2 + FMA in the workspace's x86-64-v3
@@ -70,6 +70,7 @@ pub mod adam;
 pub mod backend;
 pub mod camera;
 pub mod density;
+mod footprint;
 pub mod model;
 mod project;
 mod raster;

@@ -10,7 +10,7 @@ use crate::model::{SplatModel, sigmoid};
 use crate::{MIN_ALPHA, NEAR_PLANE, SH_C0};
 
 /// A splat as the per-pixel loop needs it.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, Default)]
 pub(crate) struct Projected {
     /// Index of the splat in the model.
     pub idx: u32,

@@ -12,6 +12,7 @@
 use rayon::prelude::*;
 use wide::f64x4;
 
+use crate::footprint::Footprints;
 use crate::project::{ProjGrad, Projected};
 use crate::{MAX_ALPHA, MIN_ALPHA, MIN_TRANSMITTANCE, TILE};
 
@@ -155,7 +156,7 @@ struct Row {
 
 /// Columns `[lo, hi]` of row `y` (clipped to `[xa, xb]`) where splat `s` can reach alpha 1/255:
 /// the hull of the cut-off conic's chord and the 2D filter circle's chord. Scalar reference of
-/// the kernels' four-rows-at-a-time `raster32::spans` (tests and [`count_work`]).
+/// the kernels' four-rows-at-a-time [`Footprints`] (tests and [`count_work`]).
 pub(crate) fn row_span(s: &Projected, y: usize, xa: usize, xb: usize) -> Option<(usize, usize)> {
     let Some(q) = s.conic else {
         return Some((xa, xb));
@@ -344,8 +345,8 @@ pub(crate) fn clip(
 }
 
 /// Forward pass of all tiles; returns per-tile pixel results (row-major within the tile).
-pub(crate) fn forward(proj: &[Projected], tiles: &Tiles) -> Vec<Vec<PixelOut>> {
-    tiles.par_map(|list, (x0, y0, x1, y1)| forward_tile(proj, list, x0, y0, x1, y1))
+pub(crate) fn forward(proj: &[Projected], fp: &Footprints, tiles: &Tiles) -> Vec<Vec<PixelOut>> {
+    tiles.par_map(|list, (x0, y0, x1, y1)| forward_tile(proj, fp, list, x0, y0, x1, y1))
 }
 
 /// Row stride of the per-tile structure-of-arrays buffers: a tile row plus room for a
@@ -394,6 +395,7 @@ struct FwdSoa {
 /// (which uses [`hit`]) makes the same decisions.
 fn forward_tile(
     proj: &[Projected],
+    fp: &Footprints,
     list: &[u32],
     x0: usize,
     y0: usize,
@@ -433,12 +435,10 @@ fn forward_tile(
         let (m6, m7, m8) = (c(s.m[6]), c(s.m[7]), c(s.m[8]));
         let col = s.color.map(c);
         let nrm = s.normal.map(c);
-        let sp = crate::raster32::spans(s, x0, y0, (xa, xb, ya, yb));
         for y in ya..=yb {
-            let (xl, xh) = (sp[y - y0].0 as usize + x0, sp[y - y0].1 as usize + x0);
-            if xl > xh {
+            let Some((xl, xh)) = fp.span(e as usize, s, y, xa, xb) else {
                 continue;
-            }
+            };
             let r = row(s, y);
             let (a0, a1, a2) = (c(r.a[0]), c(r.a[1]), c(r.a[2]));
             let (b0, b1, b2) = (c(r.b[0]), c(r.b[1]), c(r.b[2]));
@@ -608,11 +608,16 @@ pub(crate) struct PixelGrad {
 
 /// Backward pass of all tiles: for each tile, the gradient of each of its list entries.
 /// `pix(x, y)` gives the forward result and the upstream gradient of a pixel.
-pub(crate) fn backward<F>(proj: &[Projected], tiles: &Tiles, pix: F) -> Vec<Vec<ProjGrad>>
+pub(crate) fn backward<F>(
+    proj: &[Projected],
+    fp: &Footprints,
+    tiles: &Tiles,
+    pix: F,
+) -> Vec<Vec<ProjGrad>>
 where
     F: Fn(usize, usize) -> (PixelOut, PixelGrad) + Sync,
 {
-    tiles.par_map(|list, (x0, y0, x1, y1)| backward_tile(proj, list, x0, y0, x1, y1, &pix))
+    tiles.par_map(|list, (x0, y0, x1, y1)| backward_tile(proj, fp, list, x0, y0, x1, y1, &pix))
 }
 
 #[inline(always)]
@@ -657,8 +662,10 @@ struct BwdSoa {
 /// row at a time): the suffix sums a compositing weight's gradient needs are the final outputs
 /// minus running prefix sums. Lanes that do not composite the splat are neutralised (zero
 /// weight and gradient), so the running state only changes where the forward pass composited.
+#[allow(clippy::too_many_arguments)]
 fn backward_tile<F>(
     proj: &[Projected],
+    fp: &Footprints,
     list: &[u32],
     x0: usize,
     y0: usize,
@@ -740,12 +747,10 @@ where
         let mut a_normal = [zero; 3];
         let mut a_opacity = zero;
         let mut a_m = [zero; 9];
-        let sp = crate::raster32::spans(s, x0, y0, (xa, xb, ya, yb));
         for y in ya..=yb {
-            let (xl, xh) = (sp[y - y0].0 as usize + x0, sp[y - y0].1 as usize + x0);
-            if xl > xh {
+            let Some((xl, xh)) = fp.span(e as usize, s, y, xa, xb) else {
                 continue;
-            }
+            };
             let r = row(s, y);
             let (a0, a1, a2) = (c(r.a[0]), c(r.a[1]), c(r.a[2]));
             let (b0, b1, b2) = (c(r.b[0]), c(r.b[1]), c(r.b[2]));

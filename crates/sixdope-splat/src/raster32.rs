@@ -16,8 +16,8 @@
 //! the row span's first column (not at fixed columns), so the small splats of an object model
 //! waste fewer lanes (the 20k-splat benchmark's row spans average 4.7 pixels, so even so about
 //! 40% of the lanes idle); the per-tile buffers have a row stride of 24 so a
-//! chunk may run past the tile's edge, where its lanes are masked. The row spans are those of
-//! the `f64` kernels, computed four rows at a time.
+//! chunk may run past the tile's edge, where its lanes are masked. The row spans are the
+//! render's [`Footprints`], shared with the `f64` kernels.
 //!
 //! # Backward
 //! Splat-major and back to front over each tile's list, as gsplat does: every pixel starts from
@@ -30,8 +30,9 @@
 //! The forward and backward passes evaluate a splat at a pixel with the same function, so they
 //! agree bit for bit on every cut-off decision.
 
-use wide::{bytemuck, f32x8, f64x4, i32x8};
+use wide::{bytemuck, f32x8, i32x8};
 
+use crate::footprint::Footprints;
 use crate::project::{ProjGrad, Projected};
 use crate::raster::{PixelGrad, PixelOut, Tiles, clip, cross};
 use crate::{MAX_ALPHA, MIN_ALPHA, MIN_TRANSMITTANCE, TILE};
@@ -64,18 +65,13 @@ struct Local {
     normal: [f32x8; 3],
 }
 
-fn local(s: &Projected, x0: usize, y0: usize) -> Local {
+fn local(s: &Projected, planes: &[[f64; 3]; 3], x0: usize, y0: usize) -> Local {
+    let [a, b, c] = planes;
     let m = &s.m;
-    let r0 = [m[0], m[1], m[2]];
-    let r1 = [m[3], m[4], m[5]];
-    let r2 = [m[6], m[7], m[8]];
-    let a = cross(&r1, &r2);
-    let b = cross(&r2, &r0);
-    let c = cross(&r0, &r1);
     let (ox, oy) = origin(x0, y0);
     Local {
         a: a.map(|x| v(x as f32)),
-        b,
+        b: *b,
         c: [0, 1, 2].map(|k| c[k] + ox * a[k] + oy * b[k]),
         mx: v((s.mean2d[0] - ox) as f32),
         my: s.mean2d[1] - oy,
@@ -222,90 +218,32 @@ fn local_x(cx: usize) -> f32 {
 /// Per tile row `(lo, hi)`: the inclusive tile columns a splat reaches (`lo > hi`: none).
 type Spans = [(u8, u8); TILE];
 
-/// Row spans of splat `s` over the rows `ya..=yb` of the tile at `(x0, y0)`, clipped to the
-/// columns `[xa, xb]`: for row `y`, entry `y - y0` holds the tile columns `(lo, hi)` (inclusive;
-/// `lo > hi` when empty) where the splat can reach alpha 1/255, the hull of the chords of the
-/// cut-off conic and of the 2D filter circle. The same math as `raster::row_span`, four rows per
-/// `f64x4`, with the same conservative margin of 1e-3 pixel.
-#[inline(always)]
-pub(crate) fn spans(
-    s: &Projected,
-    x0: usize,
-    y0: usize,
-    (xa, xb, ya, yb): (usize, usize, usize, usize),
-) -> Spans {
-    let (la, lb) = ((xa - x0) as u8, (xb - x0) as u8);
-    let mut out = [(1u8, 0u8); TILE];
-    let Some(q) = s.conic else {
-        for y in ya..=yb {
-            out[y - y0] = (la, lb);
-        }
-        return out;
-    };
-    let c = f64x4::splat;
-    let (my, mx) = (c(s.mean2d[1]), c(s.mean2d[0]));
-    let half_cut = c(0.5 * s.m_cut);
-    let inv_2a = c(s.inv_2q00);
-    let (xaf, xbf) = (c(xa as f64), c(xb as f64));
-    let mut y = ya;
-    while y <= yb {
-        let py = f64x4::new([0.5, 1.5, 2.5, 3.5]) + c(y as f64);
-        // Filter circle: 2 |p - pi|^2 <= m_cut.
-        let dy = my - py;
-        let r2 = half_cut - dy * dy;
-        let circle = r2.simd_ge(c(0.0));
-        let r = r2.fast_max(c(0.0)).sqrt();
-        let mut lo = circle.bitselect(mx - r, c(f64::INFINITY));
-        let mut hi = circle.bitselect(mx + r, c(f64::NEG_INFINITY));
-        // Conic: a px^2 + b px + c <= 0.
-        let b = c(2.0) * (c(q[1]) * py + c(q[2]));
-        let cc = c(q[3]) * py * py + c(2.0 * q[4]) * py + c(q[5]);
-        let disc = b * b - c(4.0 * q[0]) * cc;
-        let chord = disc.simd_ge(c(0.0));
-        let sq = disc.fast_max(c(0.0)).sqrt();
-        lo = chord.bitselect(lo.fast_min((-b - sq) * inv_2a), lo);
-        hi = chord.bitselect(hi.fast_max((-b + sq) * inv_2a), hi);
-        // Column x is sampled at x + 0.5.
-        let lf = (lo - c(0.5 + 1e-3)).fast_max(xaf).ceil().to_array();
-        let hf = (hi - c(0.5 - 1e-3)).fast_min(xbf).floor().to_array();
-        for k in 0..4 {
-            let yy = y + k;
-            if yy > yb {
-                break;
-            }
-            let nonempty = lf[k] <= hf[k];
-            if nonempty {
-                out[yy - y0] = ((lf[k] as usize - x0) as u8, (hf[k] as usize - x0) as u8);
-            }
-        }
-        y += 4;
-    }
-    out
-}
-
 /// The rows and row spans of one tile entry: the first and last tile rows `ya..=yb` (relative
-/// to the tile) of the splat's box and its spans; `None` when its footprint misses the tile (the
-/// box may touch the tile while the footprint does not). The forward pass computes it for every
-/// entry it visits and hands it to the backward pass, so both skip the same entries and lanes.
-pub(crate) type EntrySetup = Option<(u8, u8, Spans)>;
-
+/// to the tile) of the splat's box and its spans, from the render's [`Footprints`]; `None` when
+/// its footprint misses the tile (the box may touch the tile while the footprint does not).
+/// Integer work only, so the forward and backward passes get the same entries and lanes.
 #[inline(always)]
-fn setup(s: &Projected, x0: usize, y0: usize, x1: usize, y1: usize) -> EntrySetup {
-    let b = clip(s, x0, y0, x1, y1)?;
-    let sp = spans(s, x0, y0, b);
-    if sp.iter().all(|&(lo, hi)| lo > hi) {
-        return None;
+fn entry(
+    fp: &Footprints,
+    e: usize,
+    s: &Projected,
+    (x0, y0, x1, y1): (usize, usize, usize, usize),
+) -> Option<(usize, usize, Spans)> {
+    let (xa, xb, ya, yb) = clip(s, x0, y0, x1, y1)?;
+    let mut out = [(1u8, 0u8); TILE];
+    let mut any = false;
+    for y in ya..=yb {
+        if let Some((lo, hi)) = fp.span(e, s, y, xa, xb) {
+            out[y - y0] = ((lo - x0) as u8, (hi - x0) as u8);
+            any = true;
+        }
     }
-    Some(((b.2 - y0) as u8, (b.3 - y0) as u8, sp))
+    any.then_some((ya - y0, yb - y0, out))
 }
 
-/// What the forward pass of one tile gives: its pixels (row-major) and the set-up of each list
-/// entry it visited, in list order.
-pub(crate) type TileForward = (Vec<PixelOut>, Vec<EntrySetup>);
-
-/// Forward pass of all tiles; returns per tile its pixels and entry set-ups ([`TileForward`]).
-pub(crate) fn forward(proj: &[Projected], tiles: &Tiles) -> Vec<TileForward> {
-    tiles.par_map(|list, (x0, y0, x1, y1)| forward_tile(proj, list, x0, y0, x1, y1))
+/// Forward pass of all tiles; returns per tile its pixels (row-major).
+pub(crate) fn forward(proj: &[Projected], fp: &Footprints, tiles: &Tiles) -> Vec<Vec<PixelOut>> {
+    tiles.par_map(|list, rect| forward_tile(proj, fp, list, rect))
 }
 
 /// Splat-major loop over one tile, splats in depth order, each over its row spans in chunks of
@@ -313,12 +251,11 @@ pub(crate) fn forward(proj: &[Projected], tiles: &Tiles) -> Vec<TileForward> {
 #[inline(never)]
 fn forward_tile(
     proj: &[Projected],
+    fp: &Footprints,
     list: &[u32],
-    x0: usize,
-    y0: usize,
-    x1: usize,
-    y1: usize,
-) -> TileForward {
+    rect: (usize, usize, usize, usize),
+) -> Vec<PixelOut> {
+    let (x0, y0, x1, y1) = rect;
     let tw = x1 - x0;
     let th = y1 - y0;
     let zero = v(0.0);
@@ -335,25 +272,18 @@ fn forward_tile(
     let mut median_j = [-1.0f32; LEN];
     let mut count = [list.len() as u32; LEN];
     let mut remaining = tw * th;
-    let mut setups: Vec<EntrySetup> = Vec::with_capacity(list.len());
     for (j, &e) in list.iter().enumerate() {
         if remaining == 0 {
             break;
         }
-        let s = &proj[e as usize];
-        let su = setup(s, x0, y0, x1, y1);
-        setups.push(su);
-        let Some((ya, yb, sp)) = su else {
+        let e = e as usize;
+        let s = &proj[e];
+        let Some((ya, yb, sp)) = entry(fp, e, s, rect) else {
             continue;
         };
-        let l = local(s, x0, y0);
+        let l = local(s, fp.planes(e), x0, y0);
         let jf = v(j as f32);
-        for (ry, &(xl, xh)) in sp
-            .iter()
-            .enumerate()
-            .take(yb as usize + 1)
-            .skip(ya as usize)
-        {
+        for (ry, &(xl, xh)) in sp.iter().enumerate().take(yb + 1).skip(ya) {
             let (xl, xh) = (xl as usize, xh as usize);
             if xl > xh {
                 continue;
@@ -430,26 +360,21 @@ fn forward_tile(
             });
         }
     }
-    (out, setups)
+    out
 }
 
 /// Backward pass of all tiles: for each tile, the gradient of each of its list entries.
 /// `pix(x, y)` gives the forward result and the upstream gradient of a pixel.
-/// `setups[t]` are the entry set-ups of tile `t`'s forward pass ([`TileForward`]).
 pub(crate) fn backward<F>(
     proj: &[Projected],
+    fp: &Footprints,
     tiles: &Tiles,
-    setups: &[Vec<EntrySetup>],
     pix: F,
 ) -> Vec<Vec<ProjGrad>>
 where
     F: Fn(usize, usize) -> (PixelOut, PixelGrad) + Sync,
 {
-    tiles.par_map(|list, (x0, y0, x1, y1)| {
-        let t = (y0 / TILE) * tiles.tiles_x + x0 / TILE;
-        let su = setups.get(t).map_or(&[][..], |v| v.as_slice());
-        backward_tile(proj, list, su, x0, y0, x1, y1, &pix)
-    })
+    tiles.par_map(|list, rect| backward_tile(proj, fp, list, rect, &pix))
 }
 
 /// Per-pixel constants of the backward pass over one tile (forward outputs and upstream
@@ -522,20 +447,17 @@ where
 /// composite the splat are neutralised (zero alpha, weight and gradient), so the running state
 /// only changes where the forward pass composited.
 #[inline(never)]
-#[allow(clippy::too_many_arguments)]
 fn backward_tile<F>(
     proj: &[Projected],
+    fp: &Footprints,
     list: &[u32],
-    setups: &[EntrySetup],
-    x0: usize,
-    y0: usize,
-    x1: usize,
-    y1: usize,
+    rect: (usize, usize, usize, usize),
     pix: &F,
 ) -> Vec<ProjGrad>
 where
     F: Fn(usize, usize) -> (PixelOut, PixelGrad),
 {
+    let (x0, y0, x1, y1) = rect;
     let (b, mut t, max_count) = load_tile(x0, y0, x1, y1, pix);
     let zero = v(0.0);
     // Suffix sums over the splats behind the current one: sum w phi, sum w, sum w z, sum w e.
@@ -546,17 +468,12 @@ where
     let mut grads = vec![ProjGrad::default(); list.len()];
     let n = max_count.min(list.len());
     for j in (0..n).rev() {
-        let s = &proj[list[j] as usize];
-        // The forward pass's set-up (it visited every entry a pixel's count reaches); computed
-        // afresh only for a render whose set-ups were not kept.
-        let su = match setups.get(j) {
-            Some(su) => *su,
-            None => setup(s, x0, y0, x1, y1),
-        };
-        let Some((ya, yb, sp)) = su else {
+        let e = list[j] as usize;
+        let s = &proj[e];
+        let Some((ya, yb, sp)) = entry(fp, e, s, rect) else {
             continue;
         };
-        let l = local(s, x0, y0);
+        let l = local(s, fp.planes(e), x0, y0);
         let jf = v(j as f32);
         let mut a_color = [zero; 3];
         let mut a_normal = [zero; 3];
@@ -567,12 +484,7 @@ where
         let mut a_b = [zero; 3];
         let mut a_c = [zero; 3];
         let mut touched = false;
-        for (ry, &(xl, xh)) in sp
-            .iter()
-            .enumerate()
-            .take(yb as usize + 1)
-            .skip(ya as usize)
-        {
+        for (ry, &(xl, xh)) in sp.iter().enumerate().take(yb + 1).skip(ya) {
             let (xl, xh) = (xl as usize, xh as usize);
             if xl > xh {
                 continue;
@@ -791,66 +703,5 @@ mod tests {
             let got = (px - x0) * a[k] + (py - y0) * b[k] + cl;
             assert!((got - want[k]).abs() < 1e-9 * want[k].abs().max(1.0), "{k}");
         }
-    }
-
-    #[test]
-    fn vector_spans_equal_the_scalar_row_spans() {
-        use crate::model::{Splat, SplatModel};
-        use rand::{Rng, SeedableRng};
-        use sixdope_geom::{Mat3, Vec3, so3};
-        let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(5);
-        let mut m = SplatModel::new();
-        for _ in 0..400 {
-            let rot = so3::exp(&Vec3::new(
-                r.random_range(-3.0..3.0),
-                r.random_range(-3.0..3.0),
-                r.random_range(-3.0..3.0),
-            ));
-            m.push(Splat {
-                mean: [
-                    r.random_range(-0.3..0.3),
-                    r.random_range(-0.3..0.3),
-                    r.random_range(0.2..1.5),
-                ],
-                quat: crate::model::matrix_to_quat(&rot),
-                scales: [r.random_range(0.001..0.02), r.random_range(0.0001..0.02)],
-                opacity: r.random_range(0.05..0.99),
-                color: [0.5; 3],
-            });
-        }
-        let k = Mat3::new(500.0, 0.0, 320.0, 0.0, 500.0, 240.0, 0.0, 0.0, 1.0);
-        let proj: Vec<Projected> =
-            crate::project::project_all(&m, &k, &Mat3::identity(), &Vec3::zeros(), 640, 480)
-                .into_iter()
-                .flatten()
-                .collect();
-        let tiles = Tiles::build(&proj, 640, 480);
-        let mut rows = 0;
-        for t in 0..tiles.n_tiles() {
-            let (x0, y0, x1, y1) = tiles.rect(t);
-            for &e in &tiles.entries[tiles.offsets[t]..tiles.offsets[t + 1]] {
-                let s = &proj[e as usize];
-                let Some(b) = clip(s, x0, y0, x1, y1) else {
-                    continue;
-                };
-                let sp = spans(s, x0, y0, b);
-                for y in y0..y1 {
-                    let got = sp[y - y0];
-                    let want = if (b.2..=b.3).contains(&y) {
-                        crate::raster::row_span(s, y, b.0, b.1)
-                    } else {
-                        None
-                    };
-                    match want {
-                        Some((l, h)) => {
-                            rows += 1;
-                            assert_eq!((got.0 as usize + x0, got.1 as usize + x0), (l, h));
-                        }
-                        None => assert!(got.0 > got.1, "row {y}: {got:?}"),
-                    }
-                }
-            }
-        }
-        assert!(rows > 1000, "{rows}");
     }
 }

@@ -139,4 +139,12 @@ fn bad_cameras_are_rejected() {
     ] {
         assert!(cam.with_roi(roi).is_err(), "{roi:?}");
     }
+    // A view wider than the rasterizer's column index reaches is an error, not a wrapped index.
+    let wide = PinholeCamera::new(50.0, 50.0, 35_000.0, 2.0, 70_000, 4).unwrap();
+    let cam = RenderCamera::new(wide, Se3::identity()).unwrap();
+    let model = common::random_scene(&cam, 4, (2.0, 4.0), 2);
+    match CpuBackend.forward(&model, &cam) {
+        Err(SplatError::BadCamera(msg)) => assert!(msg.contains("70000x4"), "{msg}"),
+        other => panic!("expected a camera error, got {:?}", other.map(|_| ())),
+    }
 }
