@@ -69,6 +69,15 @@ impl Footprints {
         }
     }
 
+    /// The row spans of splat `j` (`s` its projection) on the rows `ya..=yb` of its box (image
+    /// columns, unclipped).
+    #[inline(always)]
+    pub(crate) fn rows(&self, j: usize, s: &Projected, ya: usize, yb: usize) -> &[(u16, u16)] {
+        let top = s.bbox[1] as usize;
+        let first = self.offsets[j];
+        &self.spans[first + (ya - top)..=first + (yb - top)]
+    }
+
     /// The cofactor planes `[A, B, C]` of splat `j`.
     #[inline(always)]
     pub(crate) fn planes(&self, j: usize) -> &[[f64; 3]; 3] {

@@ -232,9 +232,11 @@ fn entry(
     let (xa, xb, ya, yb) = clip(s, x0, y0, x1, y1)?;
     let mut out = [(1u8, 0u8); TILE];
     let mut any = false;
-    for y in ya..=yb {
-        if let Some((lo, hi)) = fp.span(e, s, y, xa, xb) {
-            out[y - y0] = ((lo - x0) as u8, (hi - x0) as u8);
+    let (xa16, xb16) = (xa as u16, xb as u16);
+    for (o, &(lo, hi)) in out[ya - y0..=yb - y0].iter_mut().zip(fp.rows(e, s, ya, yb)) {
+        let (lo, hi) = (lo.max(xa16), hi.min(xb16));
+        if lo <= hi {
+            *o = ((lo as usize - x0) as u8, (hi as usize - x0) as u8);
             any = true;
         }
     }
