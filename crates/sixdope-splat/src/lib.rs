@@ -57,14 +57,15 @@
 //! `cargo bench -p sixdope-splat --bench raster -- forward_backward`, wall time of forward +
 //! backward on two threads): 20k object crop 33.5 ms (`f64`) and 27.0 ms (`f32`, forward alone
 //! 12.6 ms); 100k scene 320 ms and 226 ms. (Under a load average of 11-13 from other jobs the
-//! CPU time per iteration was 110 / 83 ms and 990 / 610 ms.) The `f32` kernels spend about 100
-//! instructions per composited pair forward and 165 backward (callgrind, 20k scene), against
-//! about 30 and 150
-//! flops of arithmetic: the rest is lane waste (the object's row spans average 4.7 px, so about
-//! 40% of an 8-lane chunk idles), per-row and per-entry set-up (row spans, tile-local
-//! constants), and loads and stores of the per-pixel state. The goals (10 ms and 150 ms wall on two cores) need about 2.7x (20k) and 1.5x
-//! (100k) more throughput than this; a GPU backend behind the same [`Backend`] trait is the way
-//! there.
+//! CPU time per iteration was 110 / 83 ms and 990 / 610 ms.) The `f32` kernels execute about 84
+//! instructions per composited pair forward and 150 backward (callgrind, 20k scene: 75 M and
+//! 133 M per pass for 0.89 M pairs in 267 k eight-lane chunks). Of the backward's roughly 340
+//! instructions per chunk, about 150 are arithmetic; most of the rest move its 18 per-splat
+//! gradient sums and temporaries between the 16 AVX2 registers and the stack. The forward loses
+//! to lane waste (the object's row spans average 4.7 px, so only 3.3 of 8 lanes composite per
+//! chunk), per-row and per-entry set-up and the loads and stores of the per-pixel state. The
+//! goals (10 ms and 150 ms wall on two cores) need about 2.7x (20k) and 1.5x (100k) more
+//! throughput than this; a GPU backend behind the same [`Backend`] trait is the way there.
 
 pub mod adam;
 pub mod backend;
