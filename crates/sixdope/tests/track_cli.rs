@@ -253,6 +253,18 @@ fn the_object_field_writes_splats_and_a_mesh_and_no_field_writes_neither() {
         assert!(v.is_finite() && (0.0..50.0).contains(&v), "{k}");
     }
     assert!(r.stdout.contains("keyframe poses vs GT"), "{}", r.stdout);
+    // The refined keyframe poses are written beside the tracked ones, one file per keyframe,
+    // frame 0 (held fixed by the field) equal to its tracked pose.
+    let kf_dir = out.join("keyframe_poses");
+    let n_kf = kf_dir.read_dir().unwrap().count();
+    assert!(
+        n_kf as u64 > k["keyframes"].as_u64().unwrap(),
+        "{n_kf} files, {k}"
+    );
+    let first = sixdope_io::pose::read_pose(&kf_dir.join("000000.txt")).unwrap();
+    let tracked = sixdope_io::pose::read_pose(&out.join("poses/000000.txt")).unwrap();
+    let d = (first.to_matrix() - tracked.to_matrix()).abs().max();
+    assert!(d < 1e-9, "{d}");
     let ply = sixdope_io::gaussian_ply::read_gaussian_ply(&out.join("gaussians.ply")).unwrap();
     assert_eq!(ply.positions.len() as u64, splats);
     let mesh = sixdope_io::mesh::read_mesh(&out.join("mesh.ply")).unwrap();

@@ -7,8 +7,10 @@
 //! By default the Gaussian object field (`sixdope_track::field`) runs in its own thread beside the
 //! tracker: it gets every new keyframe, and the keyframe poses it refines are handed back to the
 //! tracker (held fixed in its pose graph); the tracker never waits for it (`--sync` makes it wait,
-//! `--no-field` turns it off). At the end it writes `OUT/gaussians.ply` (splats, object frame) and
-//! `OUT/mesh.ply` (TSDF fusion of its rendered depth at the keyframes). Every run ends with the
+//! `--no-field` turns it off). At the end it writes `OUT/gaussians.ply` (splats, object frame),
+//! `OUT/mesh.ply` (TSDF fusion of its rendered depth at the keyframes) and
+//! `OUT/keyframe_poses/<stem>.txt` (the keyframe poses after its final round, in the format of
+//! `OUT/poses/`). Every run ends with the
 //! self-contained `OUT/report.html` (`--no-report` skips it). `--realtime FPS` releases the
 //! frames at a wall-clock rate and the tracker takes the newest one, dropping the rest.
 //!
@@ -322,8 +324,8 @@ pub struct FieldSummary {
     /// With ground truth: the keyframe poses as tracked against the same keyframes' poses
     /// after the field's refinement (what the field did to the poses the pose graph holds).
     pub keyframe_add: Option<KeyframeAdd>,
-    /// The field's final keyframe poses `T_cam_obj` by frame stem (not written; scored into
-    /// `keyframe_add`).
+    /// The field's final keyframe poses `T_cam_obj` by frame stem (in `OUT/keyframe_poses/`, not
+    /// in `summary.json`; scored into `keyframe_add`).
     #[serde(skip)]
     pub keyframe_poses: Vec<(String, sixdope_geom::Se3)>,
 }

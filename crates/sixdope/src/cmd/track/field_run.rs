@@ -201,6 +201,22 @@ impl FieldRun {
             .into_iter()
             .filter_map(|(id, p)| Some((self.stems.get(&id)?.clone(), p)))
             .collect();
+        // The field's final keyframe poses, beside the tracked ones of `poses/` (same format).
+        let dir = self.out.join("keyframe_poses");
+        if !self.summary.keyframe_poses.is_empty() {
+            let written = std::fs::create_dir_all(&dir)
+                .map_err(anyhow::Error::from)
+                .and_then(|()| {
+                    for (stem, p) in &self.summary.keyframe_poses {
+                        let path = dir.join(format!("{stem}.txt"));
+                        sixdope_io::pose::write_pose(&path, &ObjectInCamera::from_se3(*p))?;
+                    }
+                    Ok(())
+                });
+            if let Err(e) = written {
+                self.warn(&bar, format!("cannot write {}: {e}", dir.display()));
+            }
+        }
         if self.opts.save_every_round && field.rounds() > self.summary.rounds {
             // The final round (its event went with the worker): round numbers start at 1.
             let dir = self.out.join("rounds");
