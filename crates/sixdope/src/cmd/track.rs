@@ -1321,6 +1321,12 @@ pub fn print_field(f: Option<&FieldSummary>, out: &Path) {
     if f.mesh_vertices > 0 {
         println!("  mesh:   {}", out.join("mesh.ply").display());
     }
+    if !f.keyframe_poses.is_empty() && out.join("keyframe_poses").is_dir() {
+        println!(
+            "  refined keyframe poses: {}",
+            out.join("keyframe_poses").display()
+        );
+    }
 }
 
 /// Writes `summary.json` into `out`.
