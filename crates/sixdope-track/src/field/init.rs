@@ -195,7 +195,7 @@ fn frame_from_normal(n: &Vec3) -> sixdope_geom::Mat3 {
 }
 
 /// Splats for the points of `cloud` (object frame): one per voxel, scale from the distance to
-/// the nearest other point, orientation from the depth normal, colour from the pixel.
+/// the nearest other point ([`FieldConfig::init_scale_factor`] times it), orientation from the depth normal, colour from the pixel.
 pub(crate) fn splats_from_cloud(cloud: &PointCloud, cfg: &FieldConfig) -> SplatModel {
     let ds = cloud.voxel_downsample(cfg.init_voxel);
     let mut model = SplatModel::new();
@@ -225,7 +225,7 @@ pub(crate) fn splats_from_cloud(cloud: &PointCloud, cfg: &FieldConfig) -> SplatM
         model.push(Splat {
             mean: [p.x, p.y, p.z],
             quat: matrix_to_quat(&frame_from_normal(&n)),
-            scales: [0.7 * s, 0.7 * s],
+            scales: [cfg.init_scale_factor * s, cfg.init_scale_factor * s],
             opacity: cfg.init_opacity,
             color: [
                 c[0] as f64 / 255.0,

@@ -94,6 +94,12 @@ pub struct FieldConfig {
     pub init_stride: usize,
     /// Initial opacity of new splats, in (0, 1).
     pub init_opacity: f64,
+    /// Initial scale of a new splat as a multiple of the distance to its nearest neighbour in the
+    /// voxel-downsampled cloud. Overlapping surfels make the front surface opaque: at 0.7 the
+    /// far side of the object showed through between them and `depth / alpha` lay 1-7 mm behind
+    /// the surface, which pulled the keyframe poses toward the camera (clean synthetic box:
+    /// refined keyframe ADD 2.4 mm at 0.7, 1.75 mm at 1.3).
+    pub init_scale_factor: f64,
     /// Keyframes with fewer valid depth pixels inside the mask are skipped.
     pub min_valid_depth_pixels: usize,
     /// Optimization steps (one keyframe view per step) of the joint splat + pose phase.
@@ -172,6 +178,7 @@ impl Default for FieldConfig {
             init_voxel: 0.005,
             init_stride: 2,
             init_opacity: 0.8,
+            init_scale_factor: 1.3,
             min_valid_depth_pixels: 100,
             iterations: 150,
             final_iterations: 50,

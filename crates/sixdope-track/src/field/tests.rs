@@ -11,8 +11,11 @@ use sixdope_splat::{Backend, CpuBackend, RenderCamera, SplatModel};
 use super::*;
 
 /// A 10 x 7 x 5 cm box of surfels with a smooth multi-frequency texture, centred at the origin.
+/// Half extents (metres) of the test box.
+const BOX_HALF: [f64; 3] = [0.05, 0.035, 0.025];
+
 fn gt_box() -> SplatModel {
-    let half: [f64; 3] = [0.05, 0.035, 0.025];
+    let half = BOX_HALF;
     let step: f64 = 0.0025;
     let mut m = SplatModel::new();
     let tex = |p: &Vec3| -> [f64; 3] {
@@ -70,7 +73,39 @@ fn look_at(az: f64, el: f64, d: f64) -> Se3 {
 }
 
 /// A keyframe rendered from the ground truth at `pose`.
+/// A keyframe of the test box as a sensor would see it: colour and mask rendered from the GT
+/// splats, depth of the true box surface (ray cast). The field's depth conventions are thereby
+/// tested against the surface, not against a render of the same kind as its own (a depth of
+/// `depth / alpha` of the GT splats hid a 1-7 mm bias of the field's depth; see
+/// [`FieldConfig::init_scale_factor`]).
 fn render_keyframe(gt: &SplatModel, id: usize, pose: &Se3) -> KeyframeInput {
+    let mut kf = render_keyframe_exact(gt, id, pose);
+    let cam = kf.camera;
+    let inv = pose.inverse();
+    kf.depth = Image::from_fn(cam.width, cam.height, |x, y| {
+        if !kf.mask[(x, y)] {
+            return 0.0;
+        }
+        // Slab test of the ray through the pixel (camera frame, z = 1) against the box.
+        let d = cam.ray(x as f64, y as f64);
+        let (o, dir) = (inv.translation, inv.rotation * d);
+        let (mut t0, mut t1) = (0.0f64, f64::INFINITY);
+        for k in 0..3 {
+            let (a, b) = (
+                (-BOX_HALF[k] - o[k]) / dir[k],
+                (BOX_HALF[k] - o[k]) / dir[k],
+            );
+            t0 = t0.max(a.min(b));
+            t1 = t1.min(a.max(b));
+        }
+        if t0 <= t1 { t0 as f32 } else { 0.0 }
+    });
+    kf
+}
+
+/// A keyframe whose depth is the GT splats' own `depth / alpha`: data the splats explain exactly,
+/// for testing the pose solver's convergence.
+fn render_keyframe_exact(gt: &SplatModel, id: usize, pose: &Se3) -> KeyframeInput {
     let cam = camera();
     let r = CpuBackend
         .forward(gt, &RenderCamera::new(cam, *pose).unwrap())
@@ -614,7 +649,7 @@ fn gauss_newton_alignment_against_gt_splats_recovers_the_pose() {
         let (mut before, mut after) = ((0.0, 0.0), (0.0, 0.0));
         let t0 = Instant::now();
         for (i, p) in poses.iter().enumerate() {
-            let k = super::init::prepare_keyframe(render_keyframe(&gt, i, p), &cfg).unwrap();
+            let k = super::init::prepare_keyframe(render_keyframe_exact(&gt, i, p), &cfg).unwrap();
             let start = perturb(p, 0.002, 1f64.to_radians(), &mut rng);
             let (est, _) = super::align::align_pose(&gt, &k, &start, &ac).unwrap();
             let (e0, e1) = (pose_error(&start, p), pose_error(&est, p));
