@@ -95,10 +95,15 @@ impl Footprints {
         xa: usize,
         xb: usize,
     ) -> Option<(usize, usize)> {
-        let (lo, hi) = self.spans[self.offsets[j] + y - s.bbox[1] as usize];
-        let (lo, hi) = ((lo as usize).max(xa), (hi as usize).min(xb));
-        (lo <= hi).then_some((lo, hi))
+        clip_span(self.rows(j, s, y, y)[0], xa, xb)
     }
+}
+
+/// A row span `(lo, hi)` (inclusive image columns) clipped to `[xa, xb]`; `None` when empty.
+#[inline(always)]
+pub(crate) fn clip_span((lo, hi): (u16, u16), xa: usize, xb: usize) -> Option<(usize, usize)> {
+    let (lo, hi) = ((lo as usize).max(xa), (hi as usize).min(xb));
+    (lo <= hi).then_some((lo, hi))
 }
 
 /// Row spans of splat `s` over every row of its box, into `out` (one per row): the columns

@@ -32,7 +32,7 @@
 
 use wide::{bytemuck, f32x8, i32x8};
 
-use crate::footprint::Footprints;
+use crate::footprint::{Footprints, clip_span};
 use crate::project::{ProjGrad, Projected};
 use crate::raster::{PixelGrad, PixelOut, Tiles, clip, cross};
 use crate::{MAX_ALPHA, MIN_ALPHA, MIN_TRANSMITTANCE, TILE};
@@ -232,11 +232,9 @@ fn entry(
     let (xa, xb, ya, yb) = clip(s, x0, y0, x1, y1)?;
     let mut out = [(1u8, 0u8); TILE];
     let mut any = false;
-    let (xa16, xb16) = (xa as u16, xb as u16);
-    for (o, &(lo, hi)) in out[ya - y0..=yb - y0].iter_mut().zip(fp.rows(e, s, ya, yb)) {
-        let (lo, hi) = (lo.max(xa16), hi.min(xb16));
-        if lo <= hi {
-            *o = ((lo as usize - x0) as u8, (hi as usize - x0) as u8);
+    for (o, &span) in out[ya - y0..=yb - y0].iter_mut().zip(fp.rows(e, s, ya, yb)) {
+        if let Some((lo, hi)) = clip_span(span, xa, xb) {
+            *o = ((lo - x0) as u8, (hi - x0) as u8);
             any = true;
         }
     }

@@ -194,8 +194,9 @@ fn frame_from_normal(n: &Vec3) -> sixdope_geom::Mat3 {
     sixdope_geom::Mat3::from_columns(&[u, v, *n])
 }
 
-/// Splats for the points of `cloud` (object frame): one per voxel, scale from the distance to
-/// the nearest other point ([`FieldConfig::init_scale_factor`] times it), orientation from the depth normal, colour from the pixel.
+/// Splats for the points of `cloud` (object frame): one per voxel, scale
+/// [`FieldConfig::init_scale_factor`] times the distance to the nearest other point,
+/// orientation from the depth normal, colour from the pixel.
 pub(crate) fn splats_from_cloud(cloud: &PointCloud, cfg: &FieldConfig) -> SplatModel {
     let ds = cloud.voxel_downsample(cfg.init_voxel);
     let mut model = SplatModel::new();

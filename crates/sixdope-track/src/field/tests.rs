@@ -10,10 +10,10 @@ use sixdope_splat::{Backend, CpuBackend, RenderCamera, SplatModel};
 
 use super::*;
 
-/// A 10 x 7 x 5 cm box of surfels with a smooth multi-frequency texture, centred at the origin.
 /// Half extents (metres) of the test box.
 const BOX_HALF: [f64; 3] = [0.05, 0.035, 0.025];
 
+/// A 10 x 7 x 5 cm box of surfels with a smooth multi-frequency texture, centred at the origin.
 fn gt_box() -> SplatModel {
     let half = BOX_HALF;
     let step: f64 = 0.0025;
@@ -72,7 +72,6 @@ fn look_at(az: f64, el: f64, d: f64) -> Se3 {
     Se3::new(r_obj_cam, c).inverse()
 }
 
-/// A keyframe rendered from the ground truth at `pose`.
 /// A keyframe of the test box as a sensor would see it: colour and mask rendered from the GT
 /// splats, depth of the true box surface (ray cast). The field's depth conventions are thereby
 /// tested against the surface, not against a render of the same kind as its own (a depth of

@@ -10,9 +10,9 @@
 //! `--no-field` turns it off). At the end it writes `OUT/gaussians.ply` (splats, object frame),
 //! `OUT/mesh.ply` (TSDF fusion of its rendered depth at the keyframes) and
 //! `OUT/keyframe_poses/<stem>.txt` (the keyframe poses after its final round, in the format of
-//! `OUT/poses/`). Every run ends with the
-//! self-contained `OUT/report.html` (`--no-report` skips it). `--realtime FPS` releases the
-//! frames at a wall-clock rate and the tracker takes the newest one, dropping the rest.
+//! `OUT/poses/`). Every run ends with the self-contained `OUT/report.html` (`--no-report` skips
+//! it). `--realtime FPS` releases the frames at a wall-clock rate and the tracker takes the
+//! newest one, dropping the rest.
 //!
 //! Live use, first mask only (`--masks first`, `--first-mask-only`, or a mask folder holding a
 //! single mask such as `masks_first_frame`): every later mask is propagated here, outside the

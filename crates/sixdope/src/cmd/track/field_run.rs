@@ -202,8 +202,8 @@ impl FieldRun {
             .filter_map(|(id, p)| Some((self.stems.get(&id)?.clone(), p)))
             .collect();
         // The field's final keyframe poses, beside the tracked ones of `poses/` (same format).
-        let dir = self.out.join("keyframe_poses");
         if !self.summary.keyframe_poses.is_empty() {
+            let dir = self.out.join("keyframe_poses");
             let written = std::fs::create_dir_all(&dir)
                 .map_err(anyhow::Error::from)
                 .and_then(|()| {
