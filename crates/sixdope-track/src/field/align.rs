@@ -274,6 +274,51 @@ pub(crate) fn align_pose(
     Ok((pose, sys.cost))
 }
 
+/// Median absolute point-to-plane distance (metres) between the render of `model` at `pose`
+/// and keyframe `k`'s observed depth (at the alignment crop), over the observed pixels the
+/// render covers (`alpha >= 0.5`) whose rendered and observed depths are within `max_gap`
+/// metres; `None` when fewer than `min_pixels` match. How well a view already agrees with the
+/// model's geometry, whatever the colour and silhouette say.
+pub(crate) fn median_depth_residual(
+    model: &SplatModel,
+    k: &Keyframe,
+    pose: &Se3,
+    max_gap: f64,
+    min_pixels: usize,
+) -> Result<Option<f64>, FieldError> {
+    let (roi, t) = match &k.fine {
+        Some((r, t)) => (*r, t),
+        None => (k.roi, &k.target),
+    };
+    let (out, cam) = render(model, k, roi, pose)?;
+    let view = cam.view();
+    let (w, h) = t.mask.size();
+    let mut res: Vec<f64> = Vec::new();
+    for y in 0..h {
+        for x in 0..w {
+            let (a, dt) = (out.alpha[(x, y)], t.depth[(x, y)]);
+            if !t.mask[(x, y)] || dt <= 0.0 || a < 0.5 {
+                continue;
+            }
+            let dr = out.depth[(x, y)] / a;
+            let nr = out.normal[(x, y)];
+            let n = Vec3::new(nr[0], nr[1], nr[2]);
+            let nn = n.norm();
+            if !(dr.is_finite() && dr > 0.0) || (dr - dt).abs() > max_gap || nn < 1e-6 {
+                continue;
+            }
+            let v = view.unproject(x as f64, y as f64, dr);
+            let xo = view.unproject(x as f64, y as f64, dt);
+            res.push((n / nn).dot(&(v - xo)).abs());
+        }
+    }
+    if res.len() < min_pixels {
+        return Ok(None);
+    }
+    let mid = res.len() / 2;
+    Ok(Some(*res.select_nth_unstable_by(mid, f64::total_cmp).1))
+}
+
 /// Gradient `J^T W r` and cost (both summed over pixels) at `pose`, for tests.
 #[cfg(test)]
 pub(crate) fn debug_gradient(

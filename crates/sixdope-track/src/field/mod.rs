@@ -119,6 +119,14 @@ pub struct FieldConfig {
     /// Pose-only steps that register a newly selected view against the splats so far (on the
     /// pixels they cover) before the model grows from it.
     pub register_iterations: usize,
+    /// A new view whose median point-to-plane distance to the splats so far is below this
+    /// (metres; 0: always register) keeps its tracked pose instead of being registered. A
+    /// partial model is biased where it is seen from a new side, and registering against it
+    /// moved exact poses by 1-4.6 mm, each registered view passing its error on to the next
+    /// through the splats grown from it (synthetic box, 8 views 45 degrees apart: 2.6 mm mean
+    /// keyframe error after one round from exact poses, 0.7 mm with this at 1 mm); a view that
+    /// already agrees that well has nothing to gain.
+    pub register_skip_below: f64,
     /// Splat-only steps over the registered views after each registration in the first round,
     /// while the model is built view by view (it settles before the next view is registered
     /// against it).
@@ -186,6 +194,7 @@ impl Default for FieldConfig {
             refine_budget: Duration::from_secs(3),
             final_budget: Duration::from_secs(10),
             register_iterations: 30,
+            register_skip_below: 0.001,
             settle_iterations: 30,
             lr: sixdope_splat::LearningRates {
                 means: 1e-4,
@@ -258,6 +267,9 @@ pub struct RoundReport {
     pub round: usize,
     /// Ids of the keyframes trained on (after selection).
     pub selected: Vec<usize>,
+    /// Ids of the new views that kept their tracked pose at registration: they already agreed
+    /// with the splats so far ([`FieldConfig::register_skip_below`]).
+    pub kept_at_registration: Vec<usize>,
     /// Ids flagged as outliers (loss beyond median + k MAD): rejected at registration, excluded
     /// at their last evaluation in the joint phase, or beyond the threshold after refinement.
     /// Those rejected at registration or after refinement keep their previous pose.

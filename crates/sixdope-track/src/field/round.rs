@@ -11,7 +11,7 @@ use sixdope_geom::{Se3, Vec3};
 use sixdope_splat::density::{self, DensifyParams, GradStats};
 use sixdope_splat::{Adam, AdamConfig, Backend, CpuBackend, RenderCamera, SplatAdam, SplatModel};
 
-use super::align::{AlignConfig, align_pose};
+use super::align::{AlignConfig, align_pose, median_depth_residual};
 use super::init::{apply_delta, centre_radius, grow};
 use super::loss::{LossParts, LossWeights, view_loss};
 use super::selection::{icosahedron_anchors, mad_threshold, select_keyframes, view_direction};
@@ -19,6 +19,10 @@ use super::{FieldError, Keyframe, ObjectField, RoundReport};
 
 /// Poses start moving after this fraction of the joint iterations (the splats settle first).
 const POSE_WARMUP: f64 = 0.1;
+
+/// Matched depth pixels needed before a view's agreement with the model counts
+/// ([`super::FieldConfig::register_skip_below`]): fewer, and it is registered.
+const AGREE_MIN_PIXELS: usize = 50;
 /// A round whose late loss exceeds this multiple of its early loss has diverged.
 const DIVERGENCE_FACTOR: f64 = 3.0;
 
@@ -259,7 +263,22 @@ pub(crate) fn run_round(
             .fold((0, f64::NEG_INFINITY), |a, b| if b.1 > a.1 { b } else { a });
         let v = todo.remove(j);
         let k = &field.keyframes[v];
-        let loss = if v != 0 && cfg.register_iterations > 0 {
+        // A view that already agrees with the splats so far keeps its tracked pose.
+        let agrees = v != 0
+            && cfg.register_iterations > 0
+            && cfg.register_skip_below > 0.0
+            && median_depth_residual(
+                &model,
+                k,
+                &base[v],
+                cfg.align.max_depth_gap,
+                AGREE_MIN_PIXELS,
+            )?
+            .is_some_and(|m| m < cfg.register_skip_below);
+        if agrees {
+            report.kept_at_registration.push(k.id);
+        }
+        let loss = if v != 0 && cfg.register_iterations > 0 && !agrees {
             let (p, l) = refine_pose_adam(
                 &model,
                 k,

@@ -231,6 +231,35 @@ fn one_round_reduces_keyframe_pose_error_three_fold() {
     );
 }
 
+/// Views whose tracked poses are exact must come out of a round about as good: registering
+/// them against the partial model of the first round moved them by 1-4.6 mm, each passing its
+/// error on to the next (2.6 mm mean after the round), before views that already agree with
+/// the model kept their pose ([`FieldConfig::register_skip_below`]).
+#[test]
+fn one_round_keeps_exact_keyframe_poses() {
+    let gt = gt_box();
+    let poses = views();
+    let mut field = ObjectField::new(FieldConfig::default());
+    for (i, p) in poses.iter().enumerate() {
+        field.add_keyframe(render_keyframe(&gt, i, p)).unwrap();
+    }
+    field.debug_gt = Some(poses.clone());
+    let report = field.run_round().unwrap();
+    let after = mean_error(&report.poses, &poses);
+    eprintln!(
+        "exact poses: mean error after one round {:.2} mm / {:.3} deg; kept at registration {:?}",
+        after.0 * 1e3,
+        after.1.to_degrees(),
+        report.kept_at_registration
+    );
+    assert!(
+        after.0 < 1.0e-3 && after.1 < 0.5f64.to_radians(),
+        "exact poses moved to {:.2} mm / {:.3} deg",
+        after.0 * 1e3,
+        after.1.to_degrees()
+    );
+}
+
 /// A cheap configuration for the tests that only need a working round.
 fn quick() -> FieldConfig {
     FieldConfig {

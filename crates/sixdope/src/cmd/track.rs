@@ -307,6 +307,10 @@ pub struct FieldSummary {
     pub keyframes_sent: usize,
     /// Refined keyframe poses handed back to the tracker while tracking.
     pub poses_applied: usize,
+    /// Views that kept their tracked pose at registration in the rounds finished while
+    /// tracking, because they already agreed with the splats so far (`FieldConfig::
+    /// register_skip_below`); the others were registered against them.
+    pub kept_at_registration: usize,
     /// Duration of the first round finished while tracking (not the final one), seconds.
     pub first_round_s: Option<f64>,
     /// When the first round's result reached the tracker, seconds after the run started.
