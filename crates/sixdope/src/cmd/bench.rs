@@ -26,7 +26,10 @@
 //! By default every sequence runs with the full system (tracker and object field, so that the
 //! fused `mesh.ply` gives a Chamfer distance); `--no-field` gives a quick tracker-only table and
 //! `--ablation` runs each sequence in every configuration of the paper's Table 3 (plus tracker
-//! only), writing `OUT/<sequence>/<configuration>/`. The tables are rewritten after every run.
+//! only), writing `OUT/<sequence>/<configuration>/`. `--repeat N` runs each of them N times
+//! (into `.../run<k>/`) and adds the spread over the runs: the object field runs beside the
+//! tracker without a fixed schedule, so when its refined poses reach the tracker, and with them
+//! the ADD, varies from run to run. The tables are rewritten after every run.
 
 use std::path::{Path, PathBuf};
 
@@ -56,6 +59,10 @@ pub struct Args {
     /// w/o KF selection, w/o pruning, full) and add the per-configuration averages.
     #[arg(long, conflicts_with_all = ["no_field", "no_kf_selection", "vanilla_pruning"])]
     pub ablation: bool,
+    /// Run every sequence (in every configuration) this many times and add the spread of the
+    /// metrics over the runs (the asynchronous field makes runs differ).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..))]
+    pub repeat: u32,
     #[command(flatten)]
     pub field: FieldArgs,
     /// Do not write a `report.html` per run.
@@ -201,6 +208,8 @@ pub struct Row {
     pub sequence: String,
     /// The system configuration.
     pub config: Config,
+    /// Which run of this sequence and configuration (1-based; see `--repeat`).
+    pub run: u32,
     /// Frames tracked.
     pub frames: usize,
     /// ADD-S AUC over [0, 0.1] m, percent.
@@ -246,6 +255,74 @@ pub struct MeanRow {
     pub chamfer_observed_cm: Option<f64>,
     /// Mean of the per-sequence mean times, milliseconds per frame.
     pub mean_ms: Option<f64>,
+}
+
+/// A metric over the repeated runs of one sequence and configuration.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Spread {
+    /// Mean over the runs.
+    pub mean: f64,
+    /// Smallest value.
+    pub min: f64,
+    /// Largest value.
+    pub max: f64,
+}
+
+impl Spread {
+    fn of(v: &[f64]) -> Option<Self> {
+        (!v.is_empty()).then(|| Spread {
+            mean: v.iter().sum::<f64>() / v.len() as f64,
+            min: v.iter().copied().fold(f64::INFINITY, f64::min),
+            max: v.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+        })
+    }
+}
+
+/// The spread over the runs of one sequence in one configuration (`--repeat`).
+#[derive(Debug, Clone, Serialize)]
+pub struct SpreadRow {
+    /// Sequence name.
+    pub sequence: String,
+    /// The configuration.
+    pub config: Config,
+    /// Runs that finished without error.
+    pub runs: usize,
+    /// ADD-S AUC, percent.
+    pub adds_auc: Option<Spread>,
+    /// ADD AUC, percent.
+    pub add_auc: Option<Spread>,
+    /// Mean ADD of the keyframe poses after the field's refinement, mm.
+    pub keyframe_refined_mm: Option<Spread>,
+}
+
+/// The spread of every sequence and configuration that ran more than once without error, in
+/// the order of their first row.
+pub fn spreads(rows: &[Row]) -> Vec<SpreadRow> {
+    let mut keys: Vec<(&str, Config)> = Vec::new();
+    for r in rows {
+        if !keys.contains(&(r.sequence.as_str(), r.config)) {
+            keys.push((r.sequence.as_str(), r.config));
+        }
+    }
+    keys.into_iter()
+        .filter_map(|(name, config)| {
+            let ok: Vec<&Row> = rows
+                .iter()
+                .filter(|r| r.sequence == name && r.config == config && r.error.is_none())
+                .collect();
+            let values = |f: &dyn Fn(&Row) -> Option<f64>| -> Vec<f64> {
+                ok.iter().filter_map(|r| f(r)).collect()
+            };
+            (ok.len() > 1).then(|| SpreadRow {
+                sequence: name.to_string(),
+                config,
+                runs: ok.len(),
+                adds_auc: Spread::of(&values(&|r| r.adds_auc)),
+                add_auc: Spread::of(&values(&|r| r.add_auc)),
+                keyframe_refined_mm: Spread::of(&values(&|r| r.keyframe_add_mm.map(|k| k[1]))),
+            })
+        })
+        .collect()
 }
 
 /// Expands `$VAR` and `${VAR}`; an unset variable is an error naming it.
@@ -507,6 +584,7 @@ fn run_entry(
     Ok(Row {
         sequence: e.name.clone(),
         config,
+        run: 1,
         frames: run.summary.frames,
         adds_auc: run.summary.adds_auc,
         add_auc: run.summary.add_auc,
@@ -587,16 +665,21 @@ pub fn markdown(title: &str, rows: &[Row], ablation: bool) -> String {
     let mut s = format!(
         "## {title}\n\n| sequence |{cfg_head} frames | ADD-S AUC | ADD AUC | CD (cm) | CD obs (cm) | ms/frame | lost | KF ADD (mm) tracked / field |\n|---|{cfg_rule}---:|---:|---:|---:|---:|---:|---:|---:|\n"
     );
+    let repeated = rows.iter().any(|r| r.run > 1);
     for r in rows {
         let cfg = if ablation {
             format!(" {} |", r.config.label())
         } else {
             String::new()
         };
+        let name = if repeated {
+            format!("{} #{}", r.sequence, r.run)
+        } else {
+            r.sequence.clone()
+        };
         if let Some(e) = &r.error {
             s.push_str(&format!(
-                "| {} |{cfg} failed: {} | | | | | | | |\n",
-                r.sequence,
+                "| {name} |{cfg} failed: {} | | | | | | | |\n",
                 e.replace('|', "/").replace('\n', " ")
             ));
             continue;
@@ -605,8 +688,7 @@ pub fn markdown(title: &str, rows: &[Row], ablation: bool) -> String {
             .keyframe_add_mm
             .map_or("–".to_string(), |[a, b]| format!("{a:.2} / {b:.2}"));
         s.push_str(&format!(
-            "| {} |{cfg} {} | {} | {} | {} | {} | {:.1} | {} | {kf} |\n",
-            r.sequence,
+            "| {name} |{cfg} {} | {} | {} | {} | {} | {:.1} | {} | {kf} |\n",
             r.frames,
             fmt_opt(r.adds_auc, 2),
             fmt_opt(r.add_auc, 2),
@@ -642,6 +724,29 @@ pub fn markdown(title: &str, rows: &[Row], ablation: bool) -> String {
             fmt_opt(mean_of(rows, |r| Some(r.mean_ms)), 1),
         ));
     }
+    let spread = spreads(rows);
+    if !spread.is_empty() {
+        let f = |v: Option<Spread>, d: usize| {
+            v.map_or_else(
+                || "–".to_string(),
+                |x| format!("{:.d$} ({:.d$}–{:.d$})", x.mean, x.min, x.max),
+            )
+        };
+        s.push_str(
+            "\n### Spread over runs: mean (min–max)\n\n| sequence | configuration | runs | ADD-S AUC | ADD AUC | KF ADD field (mm) |\n|---|---|---:|---:|---:|---:|\n",
+        );
+        for r in spread {
+            s.push_str(&format!(
+                "| {} | {} | {} | {} | {} | {} |\n",
+                r.sequence,
+                r.config.label(),
+                r.runs,
+                f(r.adds_auc, 2),
+                f(r.add_auc, 2),
+                f(r.keyframe_refined_mm, 2),
+            ));
+        }
+    }
     s
 }
 
@@ -673,8 +778,10 @@ fn write_tables(
         "field_mode": mode,
         "ablation": args.ablation,
         "max_frames": args.max_frames,
+        "repeat": args.repeat,
         "rows": rows,
         "means": means(rows),
+        "spread": spreads(rows),
     });
     let p = out.join("bench.json");
     std::fs::write(&p, serde_json::to_string_pretty(&json)? + "\n")
@@ -718,34 +825,48 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     } else {
         "asynchronous"
     };
-    let total = entries.len() * configs.len();
+    let repeat = args.repeat.max(1);
+    let total = entries.len() * configs.len() * repeat as usize;
     let started = std::time::Instant::now();
     let mut rows = Vec::new();
     for e in &entries {
         // The GT surface this sequence observes: the same for every configuration.
         let mut observed = None;
-        for &config in &configs {
-            let out = if args.ablation {
+        for (&config, k) in configs
+            .iter()
+            .flat_map(|c| (1..=repeat).map(move |k| (c, k)))
+        {
+            let mut out = if args.ablation {
                 args.out.join(sanitize(&e.name)).join(config.dir_name())
             } else {
                 args.out.join(sanitize(&e.name))
             };
+            if repeat > 1 {
+                out = out.join(format!("run{k}"));
+            }
             // One line per run above the run's own progress bar (two live bars would fight).
             if !args.quiet {
+                let run = if repeat > 1 {
+                    format!(", run {k} of {repeat}")
+                } else {
+                    String::new()
+                };
                 eprintln!(
-                    "[{}/{total}] {} ({}), {:.0} s into the suite",
+                    "[{}/{total}] {} ({}{run}), {:.0} s into the suite",
                     rows.len() + 1,
                     e.name,
                     config.label(),
                     started.elapsed().as_secs_f64()
                 );
             }
-            let row =
-                run_entry(e, &base, &out, config, &args, &mut observed).unwrap_or_else(|err| {
+            let row = run_entry(e, &base, &out, config, &args, &mut observed)
+                .map(|r| Row { run: k, ..r })
+                .unwrap_or_else(|err| {
                     eprintln!("warning: {} ({}): {err:#}", e.name, config.label());
                     Row {
                         sequence: e.name.clone(),
                         config,
+                        run: k,
                         frames: 0,
                         adds_auc: None,
                         add_auc: None,
@@ -797,6 +918,7 @@ mod tests {
         Row {
             sequence: name.into(),
             config,
+            run: 1,
             frames: 10,
             adds_auc: Some(adds),
             add_auc: Some(adds - 5.0),
@@ -823,6 +945,38 @@ mod tests {
         );
         assert!(md.contains("failed: boom second line"));
         assert!(!md.contains("configuration"));
+    }
+
+    #[test]
+    fn repeated_runs_get_numbered_rows_and_a_spread() {
+        let mut a1 = row("a", Config::Full, 90.0, None);
+        a1.keyframe_add_mm = Some([1.0, 2.0]);
+        let mut a2 = row("a", Config::Full, 96.0, None);
+        a2.run = 2;
+        a2.keyframe_add_mm = Some([1.0, 3.0]);
+        let mut a3 = row("a", Config::Full, 0.0, None);
+        a3.run = 3;
+        a3.error = Some("boom".into());
+        let b = row("b", Config::Full, 80.0, None);
+        let rows = [a1, a2, a3, b];
+        // "b" ran once and the failed run of "a" does not count.
+        let sp = spreads(&rows);
+        assert_eq!(sp.len(), 1);
+        assert_eq!((sp[0].sequence.as_str(), sp[0].runs), ("a", 2));
+        let add = sp[0].add_auc.expect("ADD of both runs");
+        assert_eq!((add.mean, add.min, add.max), (88.0, 85.0, 91.0));
+        let md = markdown("t", &rows, false);
+        assert!(md.contains("| a #2 | 10 | 96.00 |"), "{md}");
+        assert!(
+            md.contains(
+                "| a | full | 2 | 93.00 (90.00–96.00) | 88.00 (85.00–91.00) | 2.50 (2.00–3.00) |"
+            ),
+            "{md}"
+        );
+        // One run each: no numbers, no spread.
+        let md = markdown("t", &rows[3..], false);
+        assert!(!md.contains("| b #"), "{md}");
+        assert!(!md.contains("Spread"), "{md}");
     }
 
     #[test]
