@@ -646,7 +646,16 @@ pub fn means(rows: &[Row]) -> Vec<MeanRow> {
             let of = || rows.iter().filter(move |r| r.config == c);
             MeanRow {
                 config: c,
-                sequences: of().filter(|r| r.error.is_none()).count(),
+                sequences: {
+                    // Distinct sequences: with `--repeat` a sequence has several rows.
+                    let mut names: Vec<&str> = of()
+                        .filter(|r| r.error.is_none())
+                        .map(|r| r.sequence.as_str())
+                        .collect();
+                    names.sort_unstable();
+                    names.dedup();
+                    names.len()
+                },
                 adds_auc: mean_of(of(), |r| r.adds_auc),
                 add_auc: mean_of(of(), |r| r.add_auc),
                 chamfer_cm: mean_of(of(), |r| r.chamfer_cm),
@@ -964,6 +973,8 @@ mod tests {
         assert_eq!(sp.len(), 1);
         assert_eq!((sp[0].sequence.as_str(), sp[0].runs), ("a", 2));
         let add = sp[0].add_auc.expect("ADD of both runs");
+        // The means count sequences, not runs.
+        assert_eq!(means(&rows)[0].sequences, 2);
         assert_eq!((add.mean, add.min, add.max), (88.0, 85.0, 91.0));
         let md = markdown("t", &rows, false);
         assert!(md.contains("| a #2 | 10 | 96.00 |"), "{md}");
