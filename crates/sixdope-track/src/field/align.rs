@@ -96,6 +96,32 @@ fn image_jacobian(gx: f64, gy: f64, v: &Vec3, view: &sixdope_geom::PinholeCamera
     Vec6::new(-a.x, -a.y, -a.z, axv.x, axv.y, axv.z)
 }
 
+/// The crop and target a keyframe is aligned at: the finer alignment crop when it has one,
+/// else its training crop.
+fn alignment_target(k: &Keyframe) -> (Roi, &Target) {
+    match &k.fine {
+        Some((r, t)) => (*r, t),
+        None => (k.roi, &k.target),
+    }
+}
+
+/// The point-to-plane pair of pixel `(x, y)`, where the render has depth `dr` and the blended
+/// normal `n` (camera frame) and the observation has depth `dt` (metres): the unit normal and
+/// the observed point, or `None` when the depths are more than `max_gap` apart or the normal
+/// vanishes (no match).
+fn depth_pair(
+    view: &sixdope_geom::PinholeCamera,
+    (x, y): (usize, usize),
+    n: &Vec3,
+    dr: f64,
+    dt: f64,
+    max_gap: f64,
+) -> Option<(Vec3, Vec3)> {
+    let nn = n.norm();
+    ((dr - dt).abs() <= max_gap && nn >= 1e-6)
+        .then(|| (n / nn, view.unproject(x as f64, y as f64, dt)))
+}
+
 /// Builds the normal equations for the render `out` of keyframe `k` from `cam`.
 fn build(out: &RenderOutput, t: &Target, cam: &RenderCamera, cfg: &AlignConfig) -> System {
     let view = cam.view();
@@ -161,18 +187,16 @@ fn build(out: &RenderOutput, t: &Target, cam: &RenderCamera, cfg: &AlignConfig) 
             let v = view.unproject(x as f64, y as f64, dr);
             let nr = out.normal[(x, y)];
             let n = Vec3::new(nr[0], nr[1], nr[2]);
-            let nn = n.norm();
             if dt > 0.0 {
-                if (dr - dt).abs() > cfg.max_depth_gap || nn < 1e-6 {
-                    sys.cost += cfg.miss_cost;
-                } else {
-                    let n = n / nn;
-                    let xo = view.unproject(x as f64, y as f64, dt);
-                    let r = n.dot(&(v - xo)) / cfg.sigma_depth;
-                    let vn = v.cross(&n);
-                    let j = Vec6::new(n.x, n.y, n.z, vn.x, vn.y, vn.z) / cfg.sigma_depth;
-                    add(&j, r, &mut sys);
-                    sys.matched += 1;
+                match depth_pair(&view, (x, y), &n, dr, dt, cfg.max_depth_gap) {
+                    None => sys.cost += cfg.miss_cost,
+                    Some((n, xo)) => {
+                        let r = n.dot(&(v - xo)) / cfg.sigma_depth;
+                        let vn = v.cross(&n);
+                        let j = Vec6::new(n.x, n.y, n.z, vn.x, vn.y, vn.z) / cfg.sigma_depth;
+                        add(&j, r, &mut sys);
+                        sys.matched += 1;
+                    }
                 }
             }
             if cfg.sigma_color <= 0.0 || x == 0 || y == 0 || x + 1 >= w || y + 1 >= h {
@@ -225,10 +249,7 @@ pub(crate) fn align_pose(
     start: &Se3,
     cfg: &AlignConfig,
 ) -> Result<(Se3, f64), FieldError> {
-    let (roi, t) = match &k.fine {
-        Some((r, t)) => (*r, t),
-        None => (k.roi, &k.target),
-    };
+    let (roi, t) = alignment_target(k);
     let (out, cam) = render(model, k, roi, start)?;
     let mut sys = build(&out, t, &cam, cfg);
     let mut pose = *start;
@@ -286,10 +307,7 @@ pub(crate) fn median_depth_residual(
     max_gap: f64,
     min_pixels: usize,
 ) -> Result<Option<f64>, FieldError> {
-    let (roi, t) = match &k.fine {
-        Some((r, t)) => (*r, t),
-        None => (k.roi, &k.target),
-    };
+    let (roi, t) = alignment_target(k);
     let (out, cam) = render(model, k, roi, pose)?;
     let view = cam.view();
     let (w, h) = t.mask.size();
@@ -301,15 +319,15 @@ pub(crate) fn median_depth_residual(
                 continue;
             }
             let dr = out.depth[(x, y)] / a;
-            let nr = out.normal[(x, y)];
-            let n = Vec3::new(nr[0], nr[1], nr[2]);
-            let nn = n.norm();
-            if !(dr.is_finite() && dr > 0.0) || (dr - dt).abs() > max_gap || nn < 1e-6 {
+            if !(dr.is_finite() && dr > 0.0) {
                 continue;
             }
             let v = view.unproject(x as f64, y as f64, dr);
-            let xo = view.unproject(x as f64, y as f64, dt);
-            res.push((n / nn).dot(&(v - xo)).abs());
+            let nr = out.normal[(x, y)];
+            let n = Vec3::new(nr[0], nr[1], nr[2]);
+            if let Some((n, xo)) = depth_pair(&view, (x, y), &n, dr, dt, max_gap) {
+                res.push(n.dot(&(v - xo)).abs());
+            }
         }
     }
     if res.len() < min_pixels {
@@ -327,10 +345,7 @@ pub(crate) fn debug_gradient(
     pose: &Se3,
     cfg: &AlignConfig,
 ) -> (Vec6, f64) {
-    let (roi, t) = match &k.fine {
-        Some((r, t)) => (*r, t),
-        None => (k.roi, &k.target),
-    };
+    let (roi, t) = alignment_target(k);
     let (out, cam) = render(model, k, roi, pose).unwrap();
     let s = build(&out, t, &cam, cfg);
     (s.g, s.cost * s.n_obs as f64)

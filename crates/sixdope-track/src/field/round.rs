@@ -264,8 +264,8 @@ pub(crate) fn run_round(
         let v = todo.remove(j);
         let k = &field.keyframes[v];
         // A view that already agrees with the splats so far keeps its tracked pose.
-        let agrees = v != 0
-            && cfg.register_iterations > 0
+        let register = v != 0 && cfg.register_iterations > 0;
+        let agrees = register
             && cfg.register_skip_below > 0.0
             && median_depth_residual(
                 &model,
@@ -278,7 +278,7 @@ pub(crate) fn run_round(
         if agrees {
             report.kept_at_registration.push(k.id);
         }
-        let loss = if v != 0 && cfg.register_iterations > 0 && !agrees {
+        let loss = if register && !agrees {
             let (p, l) = refine_pose_adam(
                 &model,
                 k,

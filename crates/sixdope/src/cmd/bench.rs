@@ -629,7 +629,7 @@ fn mean_of<'a>(
         .filter(|r| r.error.is_none())
         .filter_map(f)
         .collect();
-    (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+    Spread::of(&v).map(|s| s.mean)
 }
 
 /// The mean of every configuration present in `rows`, in the order of their first row.
