@@ -318,41 +318,9 @@ fn cpu_forward(
             raster32::forward(&proj, &footprints, &tiles)
         }
     };
-    let mut color = Image::filled(w, h, [0.0; 3]);
-    let mut alpha = Image::filled(w, h, 0.0);
-    let mut depth = Image::filled(w, h, 0.0);
-    let mut normal = Image::filled(w, h, [0.0; 3]);
-    let mut median_depth = Image::filled(w, h, 0.0);
-    let mut distortion = Image::filled(w, h, 0.0);
-    let mut count = vec![0u32; w * h];
-    let mut median_idx = vec![u32::MAX; w * h];
-    for (t, px) in per_tile.iter().enumerate() {
-        let (x0, y0) = (
-            (t % tiles.tiles_x) * crate::TILE,
-            (t / tiles.tiles_x) * crate::TILE,
-        );
-        let tw = (x0 + crate::TILE).min(w) - x0;
-        for (i, p) in px.iter().enumerate() {
-            let (x, y) = (x0 + i % tw, y0 + i / tw);
-            color[(x, y)] = p.color;
-            alpha[(x, y)] = p.alpha;
-            depth[(x, y)] = p.depth;
-            normal[(x, y)] = p.normal;
-            median_depth[(x, y)] = p.median;
-            distortion[(x, y)] = p.dist;
-            count[y * w + x] = p.count;
-            median_idx[y * w + x] = p.median_idx;
-        }
-    }
+    let (output, count, median_idx) = assemble(&per_tile, &tiles);
     Ok(Rendered {
-        output: RenderOutput {
-            color,
-            alpha,
-            depth,
-            normal,
-            median_depth,
-            distortion,
-        },
+        output,
         saved: CpuSaved {
             proj,
             tiles,
@@ -363,6 +331,61 @@ fn cpu_forward(
             precision,
         },
     })
+}
+
+/// The view's images from the per-tile pixel outputs (row-major within each tile), plus each
+/// pixel's count of list entries visited and its median splat; one band of tile rows per task.
+fn assemble(per_tile: &[Vec<PixelOut>], tiles: &Tiles) -> (RenderOutput, Vec<u32>, Vec<u32>) {
+    let (w, h) = (tiles.width, tiles.height);
+    let mut color = vec![[0.0; 3]; w * h];
+    let mut alpha = vec![0.0; w * h];
+    let mut depth = vec![0.0; w * h];
+    let mut normal = vec![[0.0; 3]; w * h];
+    let mut median = vec![0.0; w * h];
+    let mut dist = vec![0.0; w * h];
+    let mut count = vec![0u32; w * h];
+    let mut median_idx = vec![u32::MAX; w * h];
+    let band = crate::TILE * w;
+    (
+        color.par_chunks_mut(band),
+        alpha.par_chunks_mut(band),
+        depth.par_chunks_mut(band),
+        normal.par_chunks_mut(band),
+        median.par_chunks_mut(band),
+        dist.par_chunks_mut(band),
+        count.par_chunks_mut(band),
+        median_idx.par_chunks_mut(band),
+    )
+        .into_par_iter()
+        .enumerate()
+        .for_each(|(ty, (c, a, d, n, m, di, cn, mi))| {
+            for tx in 0..tiles.tiles_x {
+                let t = ty * tiles.tiles_x + tx;
+                let (x0, _, x1, _) = tiles.rect(t);
+                let tw = x1 - x0;
+                for (i, p) in per_tile[t].iter().enumerate() {
+                    let k = (i / tw) * w + x0 + i % tw;
+                    c[k] = p.color;
+                    a[k] = p.alpha;
+                    d[k] = p.depth;
+                    n[k] = p.normal;
+                    m[k] = p.median;
+                    di[k] = p.dist;
+                    cn[k] = p.count;
+                    mi[k] = p.median_idx;
+                }
+            }
+        });
+    let im = |v| Image::from_vec(w, h, v).expect("w * h pixels");
+    let output = RenderOutput {
+        color: Image::from_vec(w, h, color).expect("w * h pixels"),
+        alpha: im(alpha),
+        depth: im(depth),
+        normal: Image::from_vec(w, h, normal).expect("w * h pixels"),
+        median_depth: im(median),
+        distortion: im(dist),
+    };
+    (output, count, median_idx)
 }
 
 fn cpu_backward(
@@ -443,20 +466,46 @@ fn cpu_backward(
             (pg, cam)
         })
         .collect();
-    let mut sg = SplatGrads::zeros(model.len());
+    // The camera twist in depth order (a fixed order, whatever the thread count).
     let mut cam = Vec6::zeros();
-    for (p, (pg, c)) in s.proj.iter().zip(&results) {
-        let i = p.idx as usize;
-        sg.means[i] = pg.means;
-        sg.quats[i] = pg.quats;
-        sg.log_scales[i] = pg.log_scales;
-        sg.opacity_logits[i] = pg.opacity_logit;
-        sg.f_dc[i] = pg.f_dc;
-        sg.mean2d_norm[i] = pg.mean2d_norm;
-        for k in 0..6 {
-            cam[k] += c[k];
+    for (_, c) in &results {
+        for q in 0..6 {
+            cam[q] += c[q];
         }
     }
+    // Parameter gradients in model order, gathered in parallel through each splat's position
+    // in the depth-sorted list (culled splats keep zero gradients).
+    let mut slot = vec![u32::MAX; model.len()];
+    for (j, p) in s.proj.iter().enumerate() {
+        slot[p.idx as usize] = j as u32;
+    }
+    const CHUNK: usize = 4096;
+    let mut sg = SplatGrads::zeros(model.len());
+    (
+        sg.means.par_chunks_mut(CHUNK),
+        sg.quats.par_chunks_mut(CHUNK),
+        sg.log_scales.par_chunks_mut(CHUNK),
+        sg.opacity_logits.par_chunks_mut(CHUNK),
+        sg.f_dc.par_chunks_mut(CHUNK),
+        sg.mean2d_norm.par_chunks_mut(CHUNK),
+        slot.par_chunks(CHUNK),
+    )
+        .into_par_iter()
+        .for_each(
+            |(means, quats, log_scales, opacity_logits, f_dc, mean2d_norm, slots)| {
+                for (i, &j) in slots.iter().enumerate() {
+                    let Some((pg, _)) = results.get(j as usize) else {
+                        continue;
+                    };
+                    means[i] = pg.means;
+                    quats[i] = pg.quats;
+                    log_scales[i] = pg.log_scales;
+                    opacity_logits[i] = pg.opacity_logit;
+                    f_dc[i] = pg.f_dc;
+                    mean2d_norm[i] = pg.mean2d_norm;
+                }
+            },
+        );
     Ok(Gradients {
         splats: sg,
         camera: cam,

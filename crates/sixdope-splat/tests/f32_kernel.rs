@@ -265,6 +265,26 @@ fn f32_gradients_match_the_f64_gradients() {
     compare_grads(&model, &cam, 9);
 }
 
+/// Splats of 0.2-1.2 px: most rows of their footprints are at most four pixels long, where the
+/// kernels put two rows into one vector (the object crops of the field are mostly such splats).
+#[test]
+fn f32_kernels_match_the_references_on_sub_pixel_splats() {
+    let cam = common::camera(96, 80, 90.0, 11);
+    let model = common::random_scene(&cam, 400, (0.2, 1.2), 1100);
+    let r = CpuBackendF32.forward(&model, &cam).unwrap();
+    let b = common::brute_force(&model, &cam);
+    let (d, dr, at) = f32_diff(&r.output, &b);
+    println!("sub-pixel splats: f32 vs brute force: abs {d:.2e}, depth rel {dr:.2e} ({at})");
+    // The scene's edge-on splats (every seventh) are a pixel across, so their ray intersections
+    // lie up to ~100 m away (1 / cos of the incidence angle) and carry the f32 rounding of the
+    // ray direction amplified as much: 1.3e-4 relative at the worst pixel (the same before rows
+    // were paired). Colour, alpha and normals keep the 1e-5 bound.
+    assert!(d < ABS_TOL && dr < 5e-4, "{d:e} / {dr:e} ({at})");
+    let covered = b.alpha.as_slice().iter().filter(|a| **a > 0.1).count();
+    assert!(covered > 500, "only {covered} covered pixels");
+    compare_grads(&model, &cam, 12);
+}
+
 #[test]
 fn f32_gradients_match_the_f64_gradients_far_from_the_image_origin() {
     let cam = common::camera(640, 480, 500.0, 7);
