@@ -295,27 +295,54 @@ pub(crate) fn align_pose(
     Ok((pose, sys.cost))
 }
 
-/// Median absolute point-to-plane distance (metres) between the render of `model` at `pose`
-/// and keyframe `k`'s observed depth (at the alignment crop), over the observed pixels the
-/// render covers (`alpha >= 0.5`) whose rendered and observed depths are within `max_gap`
-/// metres; `None` when fewer than `min_pixels` match. How well a view already agrees with the
-/// model's geometry, whatever the colour and silhouette say.
-pub(crate) fn median_depth_residual(
+/// How well a view agrees with the model at a pose ([`agreement`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct Agreement {
+    /// Median absolute point-to-plane distance (metres) between rendered and observed depth,
+    /// over the observed pixels the render covers (`alpha >= 0.5`) whose depths are within
+    /// the gap. Blind to shifts along the surface (a face of a box slid within its plane).
+    pub median_residual: f64,
+    /// Fraction of the rendered pixels (`alpha >= 0.5`) farther than [`SPILL_MARGIN_PX`] from
+    /// the observed mask: the model (a part of the object, at worst) should project inside the
+    /// object's silhouette, so this sees the shifts along the surface that depth does not.
+    pub spill: f64,
+}
+
+/// Rendered pixels within this many pixels (Chebyshev) of the observed mask do not count as
+/// spilling out of it ([`Agreement::spill`]): the blur of the splats at the silhouette.
+pub(crate) const SPILL_MARGIN_PX: usize = 2;
+
+/// How the render of `model` at `pose` agrees with keyframe `k` (at the alignment crop);
+/// `None` when fewer than `min_pixels` observed pixels match in depth (`max_gap` metres). What
+/// decides whether a new view already agrees with the model well enough to keep its pose.
+pub(crate) fn agreement(
     model: &SplatModel,
     k: &Keyframe,
     pose: &Se3,
     max_gap: f64,
     min_pixels: usize,
-) -> Result<Option<f64>, FieldError> {
+) -> Result<Option<Agreement>, FieldError> {
     let (roi, t) = alignment_target(k);
     let (out, cam) = render(model, k, roi, pose)?;
     let view = cam.view();
     let (w, h) = t.mask.size();
     let mut res: Vec<f64> = Vec::new();
+    let (mut drawn, mut spilled) = (0usize, 0usize);
+    let m = SPILL_MARGIN_PX;
     for y in 0..h {
         for x in 0..w {
-            let (a, dt) = (out.alpha[(x, y)], t.depth[(x, y)]);
-            if !t.mask[(x, y)] || dt <= 0.0 || a < 0.5 {
+            let a = out.alpha[(x, y)];
+            if a < 0.5 {
+                continue;
+            }
+            drawn += 1;
+            let near_mask = (y.saturating_sub(m)..(y + m + 1).min(h))
+                .any(|yy| (x.saturating_sub(m)..(x + m + 1).min(w)).any(|xx| t.mask[(xx, yy)]));
+            if !near_mask {
+                spilled += 1;
+            }
+            let dt = t.depth[(x, y)];
+            if !t.mask[(x, y)] || dt <= 0.0 {
                 continue;
             }
             let dr = out.depth[(x, y)] / a;
@@ -334,7 +361,10 @@ pub(crate) fn median_depth_residual(
         return Ok(None);
     }
     let mid = res.len() / 2;
-    Ok(Some(*res.select_nth_unstable_by(mid, f64::total_cmp).1))
+    Ok(Some(Agreement {
+        median_residual: *res.select_nth_unstable_by(mid, f64::total_cmp).1,
+        spill: spilled as f64 / drawn.max(1) as f64,
+    }))
 }
 
 /// Gradient `J^T W r` and cost (both summed over pixels) at `pose`, for tests.

@@ -127,6 +127,19 @@ pub struct FieldConfig {
     /// keyframe error after one round from exact poses, 0.7 mm with this at 1 mm); a view that
     /// already agrees that well has nothing to gain.
     pub register_skip_below: f64,
+    /// ... and whose render spills out of the observed mask on at most this fraction of its
+    /// pixels (beyond a 2-pixel margin). Point-to-plane distance cannot see a pose slid along
+    /// the surface: on the synthetic box, views perturbed by 1 cm / 3 deg passed the depth test
+    /// alone, kept their error, and the round ended at 6.4 mm / 4.0 deg (perturbation seed 13).
+    pub register_skip_max_spill: f64,
+    /// A registration after which the render spills out of the observed mask on a larger
+    /// fraction of its pixels than before, by more than this, is taken as failed: the view
+    /// keeps its tracked pose, is tried again after the other views, and failing again stays
+    /// out of the round. Against a partial model, registration can slide a view to where the
+    /// few pixels the model covers fit best (synthetic box, 1 cm / 3 deg perturbations: a view
+    /// went from 10 to 17.8 mm while its spill rose from 0.16 to 0.26, and every later view was
+    /// registered against splats grown from it).
+    pub register_max_spill_growth: f64,
     /// Splat-only steps over the registered views after each registration in the first round,
     /// while the model is built view by view (it settles before the next view is registered
     /// against it).
@@ -195,6 +208,8 @@ impl Default for FieldConfig {
             final_budget: Duration::from_secs(10),
             register_iterations: 30,
             register_skip_below: 0.001,
+            register_skip_max_spill: 0.01,
+            register_max_spill_growth: 0.02,
             settle_iterations: 30,
             lr: sixdope_splat::LearningRates {
                 means: 1e-4,
@@ -270,6 +285,9 @@ pub struct RoundReport {
     /// Ids of the new views that kept their tracked pose at registration: they already agreed
     /// with the splats so far ([`FieldConfig::register_skip_below`]).
     pub kept_at_registration: Vec<usize>,
+    /// Ids of the views whose registration failed ([`FieldConfig::register_max_spill_growth`]),
+    /// once per failure.
+    pub registration_failures: Vec<usize>,
     /// Ids flagged as outliers (loss beyond median + k MAD): rejected at registration, excluded
     /// at their last evaluation in the joint phase, or beyond the threshold after refinement.
     /// Those rejected at registration or after refinement keep their previous pose.

@@ -11,7 +11,7 @@ use sixdope_geom::{Se3, Vec3};
 use sixdope_splat::density::{self, DensifyParams, GradStats};
 use sixdope_splat::{Adam, AdamConfig, Backend, CpuBackend, RenderCamera, SplatAdam, SplatModel};
 
-use super::align::{AlignConfig, align_pose, median_depth_residual};
+use super::align::{AlignConfig, agreement, align_pose};
 use super::init::{apply_delta, centre_radius, grow};
 use super::loss::{LossParts, LossWeights, view_loss};
 use super::selection::{icosahedron_anchors, mad_threshold, select_keyframes, view_direction};
@@ -240,9 +240,17 @@ pub(crate) fn run_round(
     let mut reg_losses: Vec<f64> = Vec::new();
     let mut rejected: Vec<usize> = Vec::new();
     let mut unregistered: Vec<usize> = Vec::new();
-    while !todo.is_empty() {
+    // Views whose registration failed (see below), tried once more after the others.
+    let mut deferred: Vec<usize> = Vec::new();
+    let mut retrying = false;
+    while !todo.is_empty() || (!retrying && !deferred.is_empty()) {
+        if todo.is_empty() {
+            retrying = true;
+            todo.append(&mut deferred);
+        }
         if late_now() {
             // Out of time: the views not registered yet stay out of this round.
+            todo.append(&mut deferred);
             report.warnings.push(format!(
                 "{} views not registered: round out of time",
                 todo.len()
@@ -265,16 +273,23 @@ pub(crate) fn run_round(
         let k = &field.keyframes[v];
         // A view that already agrees with the splats so far keeps its tracked pose.
         let register = v != 0 && cfg.register_iterations > 0;
-        let agrees = register
-            && cfg.register_skip_below > 0.0
-            && median_depth_residual(
+        let before = if register {
+            agreement(
                 &model,
                 k,
                 &base[v],
                 cfg.align.max_depth_gap,
                 AGREE_MIN_PIXELS,
             )?
-            .is_some_and(|m| m < cfg.register_skip_below);
+        } else {
+            None
+        };
+        let agrees = cfg.register_skip_below > 0.0
+            && before.is_some_and(|a| {
+                a.median_residual < cfg.register_skip_below
+                    && a.spill <= cfg.register_skip_max_spill
+            });
+        let start = base[v];
         if agrees {
             report.kept_at_registration.push(k.id);
         }
@@ -309,6 +324,40 @@ pub(crate) fn run_round(
         } else {
             evaluate(&model, k, &base[v], &reg_wts, false)?.parts.total
         };
+        // A registration that made the render spill further out of the observed mask slid the
+        // view to a wrong fit of the partial model (occluded pixels spill before and after
+        // alike): it keeps its tracked pose and waits until the other views are in the model;
+        // failing again, it stays out of this round (refined against the final field like the
+        // views not selected).
+        if register && !agrees {
+            let after = agreement(
+                &model,
+                k,
+                &base[v],
+                cfg.align.max_depth_gap,
+                AGREE_MIN_PIXELS,
+            )?;
+            let failed = match (before, after) {
+                (Some(b), Some(a)) => a.spill > b.spill + cfg.register_max_spill_growth,
+                (Some(_), None) => true,
+                _ => false,
+            };
+            if failed {
+                base[v] = start;
+                if retrying {
+                    report.warnings.push(format!(
+                        "keyframe {}: registration against the partial model failed twice \
+                         (its render left the mask); not used in this round",
+                        k.id
+                    ));
+                    unregistered.push(v);
+                } else {
+                    deferred.push(v);
+                }
+                report.registration_failures.push(k.id);
+                continue;
+            }
+        }
         reg_losses.push(loss);
         // A view that disagrees with the model so far (median + k MAD) neither grows it nor
         // takes part in the joint phase.

@@ -178,11 +178,12 @@ fn mean_error(poses: &[(usize, Se3)], gt: &[Se3]) -> (f64, f64) {
     (t / others.len() as f64, r / others.len() as f64)
 }
 
-#[test]
-fn one_round_reduces_keyframe_pose_error_three_fold() {
+/// A field holding the test box's eight views, every one but the first at its pose perturbed
+/// by 1 cm / 3 deg in random directions (`seed`); and the true poses.
+fn perturbed_field(seed: u64) -> (ObjectField, Vec<Se3>) {
     let gt = gt_box();
     let poses = views();
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
     let mut field = ObjectField::new(FieldConfig::default());
     for (i, p) in poses.iter().enumerate() {
         let mut kf = render_keyframe(&gt, i, p);
@@ -191,6 +192,12 @@ fn one_round_reduces_keyframe_pose_error_three_fold() {
         }
         field.add_keyframe(kf).unwrap();
     }
+    (field, poses)
+}
+
+#[test]
+fn one_round_reduces_keyframe_pose_error_three_fold() {
+    let (mut field, poses) = perturbed_field(11);
     // Per-stage errors in the output.
     field.debug_gt = Some(poses.clone());
     let before = mean_error(&field.keyframe_poses(), &poses);
@@ -699,6 +706,45 @@ fn gauss_newton_alignment_against_gt_splats_recovers_the_pose() {
     }
 }
 
+/// The registration gate's agreement measure against the ground-truth splats: at the exact
+/// pose the render neither misses the depth nor spills out of the mask. Slid 1 cm along one of
+/// the box's axes, the faces parallel to it stay in their planes, so the point-to-plane median
+/// can stay small (what let the depth test alone keep wrong poses); the spill then shows the
+/// shift, so every slide fails one of the gate's two tests.
+#[test]
+fn agreement_sees_a_pose_slid_along_the_surface() {
+    let gt = gt_box();
+    let cfg = FieldConfig::default();
+    let mut only_spill = 0;
+    for (i, p) in views().iter().enumerate() {
+        let k = super::init::prepare_keyframe(render_keyframe_exact(&gt, i, p), &cfg).unwrap();
+        let at = |pose: &Se3| {
+            super::align::agreement(&gt, &k, pose, cfg.align.max_depth_gap, 50)
+                .unwrap()
+                .unwrap()
+        };
+        let exact = at(p);
+        assert!(
+            exact.median_residual < 5e-4 && exact.spill < 0.005,
+            "view {i}: {exact:?}"
+        );
+        for axis in 0..3 {
+            // T_cam_obj moved by 1 cm along the object's axis: t += R e_axis * 1 cm.
+            let shift = p.rotation * Vec3::ith(axis, 0.01);
+            let slid = at(&Se3::new(p.rotation, p.translation + shift));
+            eprintln!("view {i} axis {axis}: exact {exact:?}; slid 1 cm {slid:?}");
+            let depth_sees = slid.median_residual >= cfg.register_skip_below;
+            let spill_sees = slid.spill > cfg.register_skip_max_spill;
+            assert!(depth_sees || spill_sees, "view {i} axis {axis}: {slid:?}");
+            if !depth_sees {
+                only_spill += 1;
+            }
+        }
+    }
+    eprintln!("{only_spill} of 24 slides pass the depth test and fail the spill test");
+    assert!(only_spill >= 8, "{only_spill}");
+}
+
 enum Tol {
     Relative(f64),
     Cosine(f64),
@@ -891,4 +937,30 @@ fn a_set_stop_flag_ends_an_ordinary_round_early_but_not_the_final_one() {
             .iter()
             .any(|(id, p)| *id > 0 && *id < 4 && moved(p, &given[*id]))
     );
+}
+
+/// The 1 cm / 3 deg round of [`one_round_reduces_keyframe_pose_error_three_fold`] with other
+/// perturbations. Perturbation seed 13 is the case of [`FieldConfig::register_max_spill_growth`]:
+/// a view registered against the first two views' splats slid to 17.8 mm and the round ended at
+/// 6.2 mm / 3.2 deg (1.6x / 0.9x); with the view deferred and then left out, 3.0 mm / 1.4 deg.
+#[test]
+fn one_round_reduces_keyframe_pose_error_for_other_perturbations() {
+    for seed in [12u64, 13, 14] {
+        let (mut field, poses) = perturbed_field(seed);
+        let before = mean_error(&field.keyframe_poses(), &poses);
+        let report = field.run_round().unwrap();
+        let after = mean_error(&report.poses, &poses);
+        let (rt, rr) = (before.0 / after.0, before.1 / after.1);
+        eprintln!(
+            "seed {seed}: {:.2} mm / {:.2} deg -> {:.2} mm / {:.2} deg ({rt:.1}x / {rr:.1}x), \
+             registration failures {:?}, flagged {:?}",
+            before.0 * 1e3,
+            before.1.to_degrees(),
+            after.0 * 1e3,
+            after.1.to_degrees(),
+            report.registration_failures,
+            report.flagged
+        );
+        assert!(rt >= 2.5 && rr >= 2.0, "seed {seed}: {rt:.2}x / {rr:.2}x");
+    }
 }

@@ -311,6 +311,10 @@ pub struct FieldSummary {
     /// tracking, because they already agreed with the splats so far (`FieldConfig::
     /// register_skip_below`); the others were registered against them.
     pub kept_at_registration: usize,
+    /// Registrations in those rounds that failed (the view's render spilled further out of
+    /// its mask, `FieldConfig::register_max_spill_growth`); such a view is tried again after
+    /// the others and, failing again, left out of the round.
+    pub registration_failures: usize,
     /// Duration of the first round finished while tracking (not the final one), seconds.
     pub first_round_s: Option<f64>,
     /// When the first round's result reached the tracker, seconds after the run started.

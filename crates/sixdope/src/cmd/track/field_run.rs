@@ -127,6 +127,7 @@ impl FieldRun {
                     self.summary.rounds += 1;
                     self.summary.splats = model.len();
                     self.summary.kept_at_registration += report.kept_at_registration.len();
+                    self.summary.registration_failures += report.registration_failures.len();
                     if self.summary.first_round_s.is_none() {
                         self.summary.first_round_s = Some(report.duration.as_secs_f64());
                         self.summary.first_round_done_at_s =
