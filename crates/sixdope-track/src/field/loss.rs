@@ -14,7 +14,14 @@
 //! - `L_mask`: mean over the crop of `|alpha - M|`;
 //! - `L_normal`: mean over pixels with an observed normal `N` (camera frame, from the observed
 //!   depth) of `1 - n . N`, `n` the alpha-blended rendered normal;
-//! - `L_dist`: mean over the crop of the 2DGS depth distortion (metres).
+//! - `L_dist`: mean over the crop of the positive part of the 2DGS depth distortion (metres).
+//!   The rasterizer's `sum_i sum_{j<i} 2 w_i w_j (z_i - z_j)` equals the 2DGS
+//!   `sum_{i,j} w_i w_j |z_i - z_j|` only where the intersection depths increase in compositing
+//!   order; where they do not (splats seen near edge-on intersect rays tens of metres away) it
+//!   goes negative: in the 1 cm / 3 deg test round of the field's test box, 334,589 pixel
+//!   evaluations were below -0.1 mm, the lowest -18 m. Summed as is, the optimizer could lower the loss by making
+//!   the order worse (a round ran with twice the steps diverged from a mean loss of -0.42);
+//!   the positive part gives it nothing to gain there.
 
 use sixdope_geom::{Image, Vec3};
 use sixdope_splat::{OutputGrads, RenderOutput};
@@ -281,9 +288,12 @@ pub fn view_loss(
                     g.normal[(x, y)] = [s * nt.x, s * nt.y, s * nt.z];
                 }
             }
-            parts.distortion += out.distortion[(x, y)];
-            if let Some(g) = g.as_mut() {
-                g.distortion[(x, y)] = wts.distortion / np;
+            let d = out.distortion[(x, y)];
+            if d > 0.0 {
+                parts.distortion += d;
+                if let Some(g) = g.as_mut() {
+                    g.distortion[(x, y)] = wts.distortion / np;
+                }
             }
         }
     }
@@ -381,6 +391,30 @@ mod tests {
             }
         }
         assert!(worst < 1e-4, "worst relative gradient error {worst}");
+    }
+
+    /// Negative distortion (intersection depths out of order) neither lowers the loss nor
+    /// gets a gradient; positive distortion counts in full.
+    #[test]
+    fn negative_distortion_is_not_rewarded() {
+        let (w, h) = (6, 5);
+        let (mut out, target) = random_case(w, h, 9);
+        let wts = LossWeights::default();
+        let (base, _) = view_loss(&out, &target, &wts, true);
+        out.distortion[(2, 3)] = -5.0;
+        let (neg, g) = view_loss(&out, &target, &wts, true);
+        let g = g.unwrap();
+        assert_eq!(g.distortion[(2, 3)], 0.0);
+        assert!(g.distortion[(1, 1)] > 0.0);
+        let old = base.distortion * (w * h) as f64;
+        let without = old - neg.distortion * (w * h) as f64;
+        assert!(
+            neg.distortion >= 0.0 && without > 0.0 && without < 1e-3,
+            "{base:?} {neg:?}"
+        );
+        out.distortion[(2, 3)] = 0.5;
+        let (pos, _) = view_loss(&out, &target, &wts, false);
+        assert!((pos.distortion - (neg.distortion + 0.5 / (w * h) as f64)).abs() < 1e-12);
     }
 
     #[test]
