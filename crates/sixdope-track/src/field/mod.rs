@@ -102,7 +102,12 @@ pub struct FieldConfig {
     pub init_scale_factor: f64,
     /// Keyframes with fewer valid depth pixels inside the mask are skipped.
     pub min_valid_depth_pixels: usize,
-    /// Optimization steps (one keyframe view per step) of the joint splat + pose phase.
+    /// Optimization steps (one keyframe view per step) of the joint splat + pose phase. At 150
+    /// the keyframe rotations had not settled: over the eight 1 cm / 3 deg perturbations of the
+    /// field tests, 300 steps lowered the mean rotation error after a round from 1.04 to 0.90
+    /// deg, lower for every perturbation, with translation unchanged (3.17 / 3.15 mm), for 1.3x
+    /// the round time (5.3 -> 6.8 s there). Exact poses drift a little more (0.71 -> 0.89 mm,
+    /// 0.30 -> 0.35 deg after a round).
     pub iterations: usize,
     /// Joint steps of the last round of a run ([`ObjectField::run_final_round`]) when the field
     /// already has a round behind it.
@@ -201,7 +206,7 @@ impl Default for FieldConfig {
             init_opacity: 0.8,
             init_scale_factor: 1.3,
             min_valid_depth_pixels: 100,
-            iterations: 150,
+            iterations: 300,
             final_iterations: 50,
             refine_iterations: 8,
             refine_budget: Duration::from_secs(3),

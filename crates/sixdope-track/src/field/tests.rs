@@ -200,13 +200,12 @@ fn perturbed_field(seed: u64) -> (ObjectField, Vec<Se3>) {
 /// error on to the next (2.6 mm mean after the round), before views that already agree with
 /// the model kept their pose ([`FieldConfig::register_skip_below`]).
 /// The issue's test: the test box's views perturbed by 1 cm / 3 deg, one round. Over eight
-/// perturbations (seeds 11-18) the mean keyframe error must fall at least 3x in translation
-/// (the issue's figure) and 2.5x in rotation (the issue asks 3x: not reached, 2.9x mean), and
-/// no single perturbation may end above half its starting error. One round's outcome depends
-/// chaotically on rounding (summing the camera gradient in another order moved seed 11 from
-/// 3.0x to 2.3x), so one seed says little. Perturbation seed 13 is the case of
-/// [`FieldConfig::register_max_spill_growth`]: a view registered against the first two views'
-/// splats slid to 17.8 mm and the round ended at 1.6x / 0.9x without it.
+/// perturbations (seeds 11-18) the mean keyframe error must fall at least 3x in translation and
+/// in rotation (3.2x / 3.3x), and no single perturbation may end above half its starting error.
+/// One round's outcome depends chaotically on rounding (summing the camera gradient in another
+/// order moved seed 11 from 3.0x to 2.3x), so one seed says little. Perturbation seed 13 is the
+/// case of [`FieldConfig::register_max_spill_growth`]: a view registered against the first two
+/// views' splats slid to 17.8 mm and the round ended at 1.6x / 0.9x without it.
 #[test]
 fn one_round_reduces_keyframe_pose_error_over_eight_perturbations() {
     let seeds = 11..=18u64;
@@ -242,7 +241,7 @@ fn one_round_reduces_keyframe_pose_error_over_eight_perturbations() {
         t_after * 1e3,
         r_after.to_degrees()
     );
-    assert!(rt >= 3.0 && rr >= 2.5, "{rt:.2}x / {rr:.2}x");
+    assert!(rt >= 3.0 && rr >= 3.0, "{rt:.2}x / {rr:.2}x");
 }
 
 #[test]
