@@ -184,9 +184,12 @@ pub struct FieldConfig {
     pub max_scale_fraction: f64,
     /// Cap on the number of splats.
     pub max_splats: usize,
-    /// A round whose keyframe pose changes exceed this translation (metres) is dropped.
+    /// A keyframe whose refined pose differs from its pose before the round by more than this
+    /// translation (metres) keeps its old pose (with a warning). The translation is that of
+    /// `T_new * T_old^-1` in the camera frame, so it includes the lever arm of a rotation about
+    /// the camera (6 deg at 0.6 m is about 60 mm) and not only how far the object moved.
     pub max_pose_change_translation: f64,
-    /// A round whose keyframe pose changes exceed this rotation (radians) is dropped.
+    /// ... or by more than this rotation (radians).
     pub max_pose_change_rotation: f64,
     /// Seed of the view order.
     pub seed: u64,
