@@ -376,14 +376,16 @@ fn assemble(per_tile: &[Vec<PixelOut>], tiles: &Tiles) -> (RenderOutput, Vec<u32
                 }
             }
         });
-    let im = |v| Image::from_vec(w, h, v).expect("w * h pixels");
+    fn image<T>(w: usize, h: usize, v: Vec<T>) -> Image<T> {
+        Image::from_vec(w, h, v).expect("w * h pixels")
+    }
     let output = RenderOutput {
-        color: Image::from_vec(w, h, color).expect("w * h pixels"),
-        alpha: im(alpha),
-        depth: im(depth),
-        normal: Image::from_vec(w, h, normal).expect("w * h pixels"),
-        median_depth: im(median),
-        distortion: im(dist),
+        color: image(w, h, color),
+        alpha: image(w, h, alpha),
+        depth: image(w, h, depth),
+        normal: image(w, h, normal),
+        median_depth: image(w, h, median),
+        distortion: image(w, h, dist),
     };
     (output, count, median_idx)
 }

@@ -285,8 +285,8 @@ struct Geom {
 }
 
 impl Geom {
-    /// The lanes of a [`Run`] that starts at tile column `cx` of row `ry`, whose span ends at
-    /// column `xh`; `r` the row's constants.
+    /// The lanes of a [`Run`] that starts at tile column `cx` of a row whose span ends at
+    /// column `xh`; `r` the row's constants ([`row_consts`]).
     #[inline(always)]
     fn run(cx: usize, xh: usize, r: &([f32; 3], f32, f32)) -> Self {
         Self {
@@ -313,18 +313,12 @@ impl Geom {
     }
 }
 
-/// What a kernel does with one chunk of a tile entry.
-trait Visit {
-    fn chunk(&mut self, at: impl Lanes, g: &Geom);
-}
-
-/// Visits the chunks of one tile entry: rows `ya..=yb` of `sp`, each in chunks of eight lanes
-/// from the start of its span, except that two consecutive rows whose spans are at most four
-/// pixels long share one [`Split`] chunk (the 20k-splat benchmark's spans average 4.7 pixels,
-/// so this saves about a third of the chunks). Integer work on the spans only, so the forward
-/// and backward passes visit the same chunks.
+/// Composites list entry `j` (constants `l`) over its rows `ya..=yb` (spans `sp`) of a tile:
+/// each row in chunks of eight lanes from the start of its span, except that two consecutive
+/// rows whose spans are at most four pixels long share one [`Split`] chunk (the 20k-splat
+/// benchmark's spans average 4.7 pixels).
 #[inline(always)]
-fn chunks(l: &Local, ya: usize, yb: usize, sp: &Spans, visit: &mut impl Visit) {
+fn composite_entry(f: &mut Fwd, l: &Local, ya: usize, yb: usize, sp: &Spans, j: usize) {
     let mut ry = ya;
     while ry <= yb {
         let (xl, xh) = (sp[ry].0 as usize, sp[ry].1 as usize);
@@ -336,7 +330,8 @@ fn chunks(l: &Local, ya: usize, yb: usize, sp: &Spans, visit: &mut impl Visit) {
             let (xl1, xh1) = (sp[ry + 1].0 as usize, sp[ry + 1].1 as usize);
             if xl1 <= xh1 && xh1 - xl1 < HALF {
                 let g = Geom::split(l, ry, (xl, xh), (xl1, xh1));
-                visit.chunk(Split(ry * STRIDE + xl, (ry + 1) * STRIDE + xl1), &g);
+                let at = Split(ry * STRIDE + xl, (ry + 1) * STRIDE + xl1);
+                composite(f, l, at, &g, j);
                 ry += 2;
                 continue;
             }
@@ -344,7 +339,7 @@ fn chunks(l: &Local, ya: usize, yb: usize, sp: &Spans, visit: &mut impl Visit) {
         let mut g = Geom::run(xl, xh, &row_consts(l, local_y(ry)));
         let mut cx = xl;
         while cx <= xh {
-            visit.chunk(Run(ry * STRIDE + cx), &g);
+            composite(f, l, Run(ry * STRIDE + cx), &g, j);
             cx += LANES;
             g.lx = lane_x(cx);
         }
@@ -412,20 +407,6 @@ struct Fwd {
     count: [u32; LEN],
     /// Pixels of the tile still compositing.
     remaining: usize,
-}
-
-/// Composites list entry `j` (constants `l`) over the chunks of its footprint.
-struct Composite<'a> {
-    f: &'a mut Fwd,
-    l: &'a Local,
-    j: usize,
-}
-
-impl Visit for Composite<'_> {
-    #[inline(always)]
-    fn chunk(&mut self, at: impl Lanes, g: &Geom) {
-        composite(self.f, self.l, at, g, self.j)
-    }
 }
 
 /// Composites list entry `j` (constants `l`) over the lanes `at` of one chunk (`g`).
@@ -513,17 +494,7 @@ fn forward_tile(
             continue;
         };
         let l = local(s, fp.planes(e), x0, y0);
-        chunks(
-            &l,
-            ya,
-            yb,
-            &sp,
-            &mut Composite {
-                f: &mut f,
-                l: &l,
-                j,
-            },
-        );
+        composite_entry(&mut f, &l, ya, yb, &sp, j);
     }
     let Fwd {
         t,

@@ -122,6 +122,19 @@ fn depth_pair(
         .then(|| (n / nn, view.unproject(x as f64, y as f64, dt)))
 }
 
+/// The rendered surface at pixel `(x, y)` of `out`, whose opacity is `a > 0`: its depth
+/// `depth / alpha` (metres) and the camera-frame point it back-projects to; `None` where that
+/// depth is not positive and finite.
+fn rendered_point(
+    out: &RenderOutput,
+    view: &sixdope_geom::PinholeCamera,
+    (x, y): (usize, usize),
+    a: f64,
+) -> Option<(f64, Vec3)> {
+    let dr = out.depth[(x, y)] / a;
+    (dr.is_finite() && dr > 0.0).then(|| (dr, view.unproject(x as f64, y as f64, dr)))
+}
+
 /// Builds the normal equations for the render `out` of keyframe `k` from `cam`.
 fn build(out: &RenderOutput, t: &Target, cam: &RenderCamera, cfg: &AlignConfig) -> System {
     let view = cam.view();
@@ -155,9 +168,9 @@ fn build(out: &RenderOutput, t: &Target, cam: &RenderCamera, cfg: &AlignConfig) 
             if cfg.sigma_alpha > 0.0 && x > 0 && y > 0 && x + 1 < w && y + 1 < h && a > 0.05 {
                 let gx = 0.5 * (out.alpha[(x + 1, y)] - out.alpha[(x - 1, y)]);
                 let gy = 0.5 * (out.alpha[(x, y + 1)] - out.alpha[(x, y - 1)]);
-                let dr = out.depth[(x, y)] / a;
-                if (gx != 0.0 || gy != 0.0) && dr.is_finite() && dr > 0.0 {
-                    let v = view.unproject(x as f64, y as f64, dr);
+                if let Some((_, v)) =
+                    rendered_point(out, &view, (x, y), a).filter(|_| gx != 0.0 || gy != 0.0)
+                {
                     let j = image_jacobian(gx, gy, &v, &view) / cfg.sigma_alpha;
                     let m = if t.mask[(x, y)] { 1.0 } else { 0.0 };
                     add(&j, (a - m) / cfg.sigma_alpha, &mut sys);
@@ -180,13 +193,10 @@ fn build(out: &RenderOutput, t: &Target, cam: &RenderCamera, cfg: &AlignConfig) 
                 }
                 continue;
             }
-            let dr = out.depth[(x, y)] / a;
-            if !(dr.is_finite() && dr > 0.0) {
+            let Some((dr, v)) = rendered_point(out, &view, (x, y), a) else {
                 continue;
-            }
-            let v = view.unproject(x as f64, y as f64, dr);
-            let nr = out.normal[(x, y)];
-            let n = Vec3::new(nr[0], nr[1], nr[2]);
+            };
+            let n = Vec3::from(out.normal[(x, y)]);
             if dt > 0.0 {
                 match depth_pair(&view, (x, y), &n, dr, dt, cfg.max_depth_gap) {
                     None => sys.cost += cfg.miss_cost,
@@ -345,13 +355,10 @@ pub(crate) fn agreement(
             if !t.mask[(x, y)] || dt <= 0.0 {
                 continue;
             }
-            let dr = out.depth[(x, y)] / a;
-            if !(dr.is_finite() && dr > 0.0) {
+            let Some((dr, v)) = rendered_point(&out, &view, (x, y), a) else {
                 continue;
-            }
-            let v = view.unproject(x as f64, y as f64, dr);
-            let nr = out.normal[(x, y)];
-            let n = Vec3::new(nr[0], nr[1], nr[2]);
+            };
+            let n = Vec3::from(out.normal[(x, y)]);
             if let Some((n, xo)) = depth_pair(&view, (x, y), &n, dr, dt, max_gap) {
                 res.push(n.dot(&(v - xo)).abs());
             }

@@ -19,9 +19,9 @@
 //!   `sum_{i,j} w_i w_j |z_i - z_j|` only where the intersection depths increase in compositing
 //!   order; where they do not (splats seen near edge-on intersect rays tens of metres away) it
 //!   goes negative: in the 1 cm / 3 deg test round of the field's test box, 334,589 pixel
-//!   evaluations were below -0.1 mm, the lowest -18 m. Summed as is, the optimizer could lower the loss by making
-//!   the order worse (a round ran with twice the steps diverged from a mean loss of -0.42);
-//!   the positive part gives it nothing to gain there.
+//!   evaluations were below -0.1 mm, the lowest -18 m. Summed as is, the optimizer could lower
+//!   the loss by making the order worse (a round ran with twice the steps diverged from a mean
+//!   loss of -0.42); the positive part gives it nothing to gain there.
 
 use sixdope_geom::{Image, Vec3};
 use sixdope_splat::{OutputGrads, RenderOutput};

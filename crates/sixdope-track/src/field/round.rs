@@ -273,14 +273,10 @@ pub(crate) fn run_round(
         let k = &field.keyframes[v];
         // A view that already agrees with the splats so far keeps its tracked pose.
         let register = v != 0 && cfg.register_iterations > 0;
+        let agreement_at =
+            |p: &Se3| agreement(&model, k, p, cfg.align.max_depth_gap, AGREE_MIN_PIXELS);
         let before = if register {
-            agreement(
-                &model,
-                k,
-                &base[v],
-                cfg.align.max_depth_gap,
-                AGREE_MIN_PIXELS,
-            )?
+            agreement_at(&base[v])?
         } else {
             None
         };
@@ -289,11 +285,12 @@ pub(crate) fn run_round(
                 a.median_residual < cfg.register_skip_below
                     && a.spill <= cfg.register_skip_max_spill
             });
-        let start = base[v];
         if agrees {
             report.kept_at_registration.push(k.id);
         }
-        let loss = if register && !agrees {
+        let registered = register && !agrees;
+        let start = base[v];
+        let loss = if registered {
             let (p, l) = refine_pose_adam(
                 &model,
                 k,
@@ -329,14 +326,8 @@ pub(crate) fn run_round(
         // alike): it keeps its tracked pose and waits until the other views are in the model;
         // failing again, it stays out of this round (refined against the final field like the
         // views not selected).
-        if register && !agrees {
-            let after = agreement(
-                &model,
-                k,
-                &base[v],
-                cfg.align.max_depth_gap,
-                AGREE_MIN_PIXELS,
-            )?;
+        if registered {
+            let after = agreement_at(&base[v])?;
             let failed = match (before, after) {
                 (Some(b), Some(a)) => a.spill > b.spill + cfg.register_max_spill_growth,
                 (Some(_), None) => true,
