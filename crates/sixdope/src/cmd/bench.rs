@@ -222,6 +222,11 @@ pub struct Row {
     /// The same with completeness over only the GT surface the sequence observed
     /// ([`sixdope_eval::chamfer_observed`]), cm.
     pub chamfer_observed_cm: Option<f64>,
+    /// The Chamfer distance as BundleSDF's benchmark scores it (the protocol of the paper's
+    /// tables): the mesh refined onto the GT mesh by point-to-point ICP (2 cm threshold) first,
+    /// which takes out a rigid offset between the tracker's object frame and the GT one (an
+    /// error of the reference frame's GT pose moves the whole mesh), cm.
+    pub chamfer_icp_cm: Option<f64>,
     /// Mean tracking time per frame, milliseconds (decoding excluded).
     pub mean_ms: f64,
     /// Frames marked lost.
@@ -253,6 +258,9 @@ pub struct MeanRow {
     pub chamfer_cm: Option<f64>,
     /// Mean observed-surface Chamfer distance, cm (over the sequences that have one).
     pub chamfer_observed_cm: Option<f64>,
+    /// Mean Chamfer distance after ICP (BundleSDF's protocol), cm (over the sequences that
+    /// have one).
+    pub chamfer_icp_cm: Option<f64>,
     /// Mean of the per-sequence mean times, milliseconds per frame.
     pub mean_ms: Option<f64>,
 }
@@ -459,12 +467,24 @@ fn read_mesh(p: &Path) -> anyhow::Result<TriMesh> {
     sixdope_io::mesh::read_mesh(p).with_context(|| format!("reading mesh {}", p.display()))
 }
 
+/// The Chamfer distances of one run's mesh, cm (see [`Row`]).
+#[derive(Debug, Clone, Copy)]
+struct RunChamfer {
+    /// Whole GT surface, no ICP.
+    full: f64,
+    /// Completeness over the observed GT surface, no ICP.
+    observed: f64,
+    /// Whole GT surface after ICP (BundleSDF's protocol).
+    icp: f64,
+}
+
 /// Chamfer distances (cm) of `OUT/mesh.ply` (tracker's object frame) to the GT mesh (GT object
 /// frame), aligned through the poses of the first frame with both a GT and a tracked pose, as
 /// `sixdope eval --gt-mesh --pred-mesh` does: against the whole GT surface, and with
 /// completeness over the part the sequence observed (`observed`, found by reopening the sequence
 /// with `reopen` as `--visible-from` does, once per suite entry: every configuration shares it).
 /// `Ok(None)` when there is nothing to compare.
+/// Also the BundleSDF protocol (ICP first, whole GT surface).
 fn chamfer_of_run(
     out: &Path,
     gt_mesh: Option<&TriMesh>,
@@ -472,7 +492,7 @@ fn chamfer_of_run(
     poses: &[(String, sixdope_geom::ObjectInCamera)],
     observed: &mut Option<Vec<Vec3>>,
     reopen: impl FnOnce() -> anyhow::Result<Box<dyn Sequence>>,
-) -> anyhow::Result<Option<(f64, f64)>> {
+) -> anyhow::Result<Option<RunChamfer>> {
     let pred_path = out.join("mesh.ply");
     let Some(gt_mesh) = gt_mesh else {
         return Ok(None);
@@ -503,7 +523,13 @@ fn chamfer_of_run(
     };
     let part = sixdope_eval::chamfer_observed(gt_mesh, seen, &pm, &gt0, &pred0, &opts)
         .with_context(what)?;
-    Ok(Some((full.chamfer_cm, part.chamfer_cm)))
+    let icp_opts = sixdope_eval::ChamferOptions { icp: true, ..opts };
+    let icp = sixdope_eval::chamfer(gt_mesh, &pm, &gt0, &pred0, &icp_opts).with_context(what)?;
+    Ok(Some(RunChamfer {
+        full: full.chamfer_cm,
+        observed: part.chamfer_cm,
+        icp: icp.chamfer_cm,
+    }))
 }
 
 /// Runs one suite entry in one configuration, writing its outputs under `out`.
@@ -588,8 +614,9 @@ fn run_entry(
         frames: run.summary.frames,
         adds_auc: run.summary.adds_auc,
         add_auc: run.summary.add_auc,
-        chamfer_cm: chamfer.map(|c| c.0),
-        chamfer_observed_cm: chamfer.map(|c| c.1),
+        chamfer_cm: chamfer.map(|c| c.full),
+        chamfer_observed_cm: chamfer.map(|c| c.observed),
+        chamfer_icp_cm: chamfer.map(|c| c.icp),
         mean_ms: run.summary.mean_ms,
         lost: run.summary.lost_frames.len(),
         splats: run.summary.field.as_ref().map_or(0, |f| f.splats),
@@ -660,6 +687,7 @@ pub fn means(rows: &[Row]) -> Vec<MeanRow> {
                 add_auc: mean_of(of(), |r| r.add_auc),
                 chamfer_cm: mean_of(of(), |r| r.chamfer_cm),
                 chamfer_observed_cm: mean_of(of(), |r| r.chamfer_observed_cm),
+                chamfer_icp_cm: mean_of(of(), |r| r.chamfer_icp_cm),
                 mean_ms: mean_of(of(), |r| Some(r.mean_ms)),
             }
         })
@@ -672,7 +700,7 @@ pub fn markdown(title: &str, rows: &[Row], ablation: bool) -> String {
     let cfg_head = if ablation { " configuration |" } else { "" };
     let cfg_rule = if ablation { "---|" } else { "" };
     let mut s = format!(
-        "## {title}\n\n| sequence |{cfg_head} frames | ADD-S AUC | ADD AUC | CD (cm) | CD obs (cm) | ms/frame | lost | KF ADD (mm) tracked / field |\n|---|{cfg_rule}---:|---:|---:|---:|---:|---:|---:|---:|\n"
+        "## {title}\n\n| sequence |{cfg_head} frames | ADD-S AUC | ADD AUC | CD (cm) | CD obs (cm) | CD ICP (cm) | ms/frame | lost | KF ADD (mm) tracked / field |\n|---|{cfg_rule}---:|---:|---:|---:|---:|---:|---:|---:|---:|\n"
     );
     let repeated = rows.iter().any(|r| r.run > 1);
     for r in rows {
@@ -688,7 +716,7 @@ pub fn markdown(title: &str, rows: &[Row], ablation: bool) -> String {
         };
         if let Some(e) = &r.error {
             s.push_str(&format!(
-                "| {name} |{cfg} failed: {} | | | | | | | |\n",
+                "| {name} |{cfg} failed: {} | | | | | | | | |\n",
                 e.replace('|', "/").replace('\n', " ")
             ));
             continue;
@@ -697,39 +725,42 @@ pub fn markdown(title: &str, rows: &[Row], ablation: bool) -> String {
             .keyframe_add_mm
             .map_or("–".to_string(), |[a, b]| format!("{a:.2} / {b:.2}"));
         s.push_str(&format!(
-            "| {name} |{cfg} {} | {} | {} | {} | {} | {:.1} | {} | {kf} |\n",
+            "| {name} |{cfg} {} | {} | {} | {} | {} | {} | {:.1} | {} | {kf} |\n",
             r.frames,
             fmt_opt(r.adds_auc, 2),
             fmt_opt(r.add_auc, 2),
             fmt_opt(r.chamfer_cm, 3),
             fmt_opt(r.chamfer_observed_cm, 3),
+            fmt_opt(r.chamfer_icp_cm, 3),
             r.mean_ms,
             r.lost
         ));
     }
     if ablation {
         s.push_str(
-            "\n### Mean over sequences\n\n| configuration | sequences | ADD-S AUC | ADD AUC | CD (cm) | CD obs (cm) | ms/frame |\n|---|---:|---:|---:|---:|---:|---:|\n",
+            "\n### Mean over sequences\n\n| configuration | sequences | ADD-S AUC | ADD AUC | CD (cm) | CD obs (cm) | CD ICP (cm) | ms/frame |\n|---|---:|---:|---:|---:|---:|---:|---:|\n",
         );
         for m in means(rows) {
             s.push_str(&format!(
-                "| {} | {} | {} | {} | {} | {} | {} |\n",
+                "| {} | {} | {} | {} | {} | {} | {} | {} |\n",
                 m.config.label(),
                 m.sequences,
                 fmt_opt(m.adds_auc, 2),
                 fmt_opt(m.add_auc, 2),
                 fmt_opt(m.chamfer_cm, 3),
                 fmt_opt(m.chamfer_observed_cm, 3),
+                fmt_opt(m.chamfer_icp_cm, 3),
                 fmt_opt(m.mean_ms, 1),
             ));
         }
     } else {
         s.push_str(&format!(
-            "| **mean** | | {} | {} | {} | {} | {} | | |\n",
+            "| **mean** | | {} | {} | {} | {} | {} | {} | | |\n",
             fmt_opt(mean_of(rows, |r| r.adds_auc), 2),
             fmt_opt(mean_of(rows, |r| r.add_auc), 2),
             fmt_opt(mean_of(rows, |r| r.chamfer_cm), 3),
             fmt_opt(mean_of(rows, |r| r.chamfer_observed_cm), 3),
+            fmt_opt(mean_of(rows, |r| r.chamfer_icp_cm), 3),
             fmt_opt(mean_of(rows, |r| Some(r.mean_ms)), 1),
         ));
     }
@@ -881,6 +912,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                         add_auc: None,
                         chamfer_cm: None,
                         chamfer_observed_cm: None,
+                        chamfer_icp_cm: None,
                         mean_ms: 0.0,
                         lost: 0,
                         splats: 0,
@@ -933,6 +965,7 @@ mod tests {
             add_auc: Some(adds - 5.0),
             chamfer_cm: cd,
             chamfer_observed_cm: cd.map(|c| c * 0.5),
+            chamfer_icp_cm: cd.map(|c| c * 0.75),
             mean_ms: 20.0,
             lost: 0,
             splats: 0,
@@ -949,7 +982,7 @@ mod tests {
         failed.error = Some("boom\nsecond line".into());
         let md = markdown("t", &[ok("a", 90.0), ok("b", 100.0), failed], false);
         assert!(
-            md.contains("| **mean** | | 95.00 | 90.00 | – | – | 20.0 | | |"),
+            md.contains("| **mean** | | 95.00 | 90.00 | – | – | – | 20.0 | | |"),
             "{md}"
         );
         assert!(md.contains("failed: boom second line"));
@@ -1011,11 +1044,11 @@ mod tests {
         assert!((m[1].chamfer_cm.unwrap() - 0.4).abs() < 1e-12);
         let md = markdown("t", &rows, true);
         assert!(
-            md.contains("| a | basic | 10 | 80.00 | 75.00 | 0.500 | 0.250 | 20.0 | 0 |"),
+            md.contains("| a | basic | 10 | 80.00 | 75.00 | 0.500 | 0.250 | 0.375 | 20.0 | 0 |"),
             "{md}"
         );
         assert!(
-            md.contains("| full | 2 | 93.00 | 88.00 | 0.400 | 0.200 | 20.0 |"),
+            md.contains("| full | 2 | 93.00 | 88.00 | 0.400 | 0.200 | 0.300 | 20.0 |"),
             "{md}"
         );
         assert!(md.contains("| c | full | failed: boom"), "{md}");

@@ -266,6 +266,9 @@ impl FieldRun {
     }
 }
 
+/// TSDF truncation of [`fuse_mesh`], in voxels.
+const TRUNCATION_VOXELS: f64 = 5.0;
+
 /// TSDF fusion of the field's rendered depth at every keyframe viewpoint (object frame), then
 /// marching cubes: the mesh of `OUT/mesh.ply`, with vertex colours from the keyframes' RGB;
 /// closed along the field's visual hull with `watertight`.
@@ -280,7 +283,15 @@ fn fuse_mesh(
     );
     let half = Vec3::repeat(radius * 1.2);
     let voxel = (radius / 64.0).clamp(0.0015, 0.004);
-    let mut vol = sixdope_eval::TsdfVolume::new(centre - half, centre + half, voxel, 3.0 * voxel)?;
+    // A truncation of five voxels, 2DGS's default for its TSDF mesh extraction (which 6DOPE-GS
+    // uses). On mustard0 three voxels left more of the surface open where views graze it:
+    // Chamfer distance after ICP 0.399-0.401 cm with three, 0.370-0.372 cm with five.
+    let mut vol = sixdope_eval::TsdfVolume::new(
+        centre - half,
+        centre + half,
+        voxel,
+        TRUNCATION_VOXELS * voxel,
+    )?;
     // Keyframe viewpoints plus virtual ones between them (icosahedron anchors within 45 degrees
     // of a keyframe's direction), which fill the gaps between keyframes.
     let mut views = field.keyframe_depths()?;
