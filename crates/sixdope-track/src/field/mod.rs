@@ -164,7 +164,15 @@ pub struct FieldConfig {
     /// Views whose loss exceeds `median + mad_k * MAD` are excluded from the update and flagged.
     pub mad_k: f64,
     /// Lower bound of the MAD as a fraction of the median loss, so that near-identical losses do
-    /// not turn ordinary views into outliers.
+    /// not turn ordinary views into outliers: with the default `mad_k` a view is flagged only
+    /// above 1.9 times the median loss. Views' losses differ by what they show (texture,
+    /// grazing surfaces), and at 0.1 (1.3 times the median) sound views were left out of most
+    /// updates: in the 1 cm / 3 deg field tests views 3-5 of seed 11 were flagged, and on the
+    /// synthetic box sequence in `--sync` mode most new keyframes of every round were. 0.3
+    /// still flags a view 3 cm / 15 deg off (field tests) and, over the eight 1 cm / 3 deg
+    /// perturbations, took the mean error after a round from 3.15 mm / 0.90 deg to 2.48 mm /
+    /// 0.68 deg (4.0x / 4.4x; every perturbation better); mustard0's refined keyframes from
+    /// 6.4 to 5.0 mm ADD.
     pub mad_floor: f64,
     /// Density control every this many steps (densify + prune + caps); 0 disables it.
     pub density_every: usize,
@@ -232,7 +240,7 @@ impl Default for FieldConfig {
             anchor_level: 0,
             keyframe_selection: true,
             mad_k: 3.0,
-            mad_floor: 0.1,
+            mad_floor: 0.3,
             density_every: 100,
             densify_until: 0.7,
             densify_grad: 2e-4,

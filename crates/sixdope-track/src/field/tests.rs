@@ -200,8 +200,9 @@ fn perturbed_field(seed: u64) -> (ObjectField, Vec<Se3>) {
 /// error on to the next (2.6 mm mean after the round), before views that already agree with
 /// the model kept their pose ([`FieldConfig::register_skip_below`]).
 /// The test: the test box's views perturbed by 1 cm / 3 deg, one round. Over eight
-/// perturbations (seeds 11-18) the mean keyframe error must fall at least 3x in translation and
-/// in rotation (3.2x / 3.3x), and no single perturbation may end above half its starting error.
+/// perturbations (seeds 11-18) the mean keyframe error must fall at least 3.5x in translation
+/// and in rotation (4.0x / 4.4x; 3.2x / 3.3x before [`FieldConfig::mad_floor`] was raised), and
+/// each perturbation's at least the 3x (3.5x / 3.9x the lowest).
 /// One round's outcome depends chaotically on rounding (summing the camera gradient in another
 /// order moved seed 11 from 3.0x to 2.3x), so one seed says little. Perturbation seed 13 is the
 /// case of [`FieldConfig::register_max_spill_growth`]: a view registered against the first two
@@ -230,7 +231,7 @@ fn one_round_reduces_keyframe_pose_error_over_eight_perturbations() {
             report.registration_failures,
             report.flagged
         );
-        assert!(rt >= 2.0 && rr >= 2.0, "seed {seed}: {rt:.2}x / {rr:.2}x");
+        assert!(rt >= 3.0 && rr >= 3.0, "seed {seed}: {rt:.2}x / {rr:.2}x");
         t_after += after.0 / n;
         r_after += after.1 / n;
     }
@@ -241,7 +242,7 @@ fn one_round_reduces_keyframe_pose_error_over_eight_perturbations() {
         t_after * 1e3,
         r_after.to_degrees()
     );
-    assert!(rt >= 3.0 && rr >= 3.0, "{rt:.2}x / {rr:.2}x");
+    assert!(rt >= 3.5 && rr >= 3.5, "{rt:.2}x / {rr:.2}x");
 }
 
 #[test]
