@@ -941,3 +941,67 @@ fn a_set_stop_flag_ends_an_ordinary_round_early_but_not_the_final_one() {
             .any(|(id, p)| *id > 0 && *id < 4 && moved(p, &given[*id]))
     );
 }
+
+/// Exact poses on sensor-like data: eight keyframes of the synthetic cereal box sequence of the
+/// benchmark suite (`sixdope synth --model builtin:box --seed 1 --speed 3 --occluders 1`,
+/// RealSense-like noise, one every 15 frames of the first 120) at their ground-truth poses, one
+/// round. The round moves them by 1.65 mm / 0.25 deg on average, nearly all towards their
+/// camera (mean camera-z error -1.0 mm), while the tracker's keyframes on that sequence are
+/// 1.6 mm off: this floor, not the tracker, is what keeps the field from improving the tracked
+/// poses there. It comes from pose updates during the joint phase: on the same frames read
+/// from a written sequence (1.73 mm with the defaults), poses frozen in the joint phase and an
+/// Adam-only final refinement end at 0.22 mm / 0.08 deg, and 0 / 100 / 300 / 600 joint steps
+/// at 0.72 / 1.28 / 1.73 / 2.00 mm; but freezing them costs the recovery from 1 cm / 3 deg
+/// perturbations (seed 12 of the test above: 2.7x in rotation). The bound (2 mm / 0.4 deg)
+/// guards the floor: with a depth weight of 5 instead of 20 it ends at 1.86 mm / 0.49 deg.
+#[test]
+fn exact_poses_on_sensor_like_data_stay_within_the_floor() {
+    let cfg = sixdope_synth::SynthConfig {
+        frames: 120,
+        seed: 1,
+        speed_deg: 3.0,
+        occluders: 1,
+        ..Default::default()
+    };
+    let synth = sixdope_synth::Synthesizer::new(&cfg).unwrap();
+    let camera = synth.camera();
+    let mut field = ObjectField::new(FieldConfig::default());
+    let mut gt = Vec::new();
+    for i in (0..120).step_by(15) {
+        let f = synth.frame(i);
+        let pose = *f.pose.se3();
+        gt.push(pose);
+        let kf = KeyframeInput {
+            id: gt.len() - 1,
+            rgb: f.rgb,
+            depth: f.depth,
+            mask: f.mask,
+            camera,
+            t_cam_obj: pose,
+        };
+        field.add_keyframe(kf).unwrap();
+    }
+    let report = field.run_round().unwrap();
+    let (t, r) = mean_error(&report.poses, &gt);
+    let z: f64 = report
+        .poses
+        .iter()
+        .filter(|(id, _)| *id != 0)
+        .map(|(id, p)| (p.translation - gt[*id].translation).z)
+        .sum::<f64>()
+        / (gt.len() - 1) as f64;
+    eprintln!(
+        "exact poses, sensor-like data: {:.2} mm / {:.3} deg after one round, mean camera-z \
+         error {:.2} mm, flagged {:?}",
+        t * 1e3,
+        r.to_degrees(),
+        z * 1e3,
+        report.flagged
+    );
+    assert!(
+        t < 2.0e-3 && r < 0.4f64.to_radians(),
+        "{:.2} mm / {:.3} deg",
+        t * 1e3,
+        r.to_degrees()
+    );
+}
