@@ -132,6 +132,17 @@ pub struct FieldConfig {
     /// keyframe error after one round from exact poses, 0.7 mm with this at 1 mm); a view that
     /// already agrees that well has nothing to gain.
     pub register_skip_below: f64,
+    /// A view kept at registration (it agreed with the model within `register_skip_below` and
+    /// `register_skip_max_spill`) also keeps its pose through the joint phase (no Adam pose
+    /// steps, no Gauss-Newton passes); only the final refinement may move it. Pose steps taken
+    /// while the splats are still being fitted drift poses that were already right, and the
+    /// splats then follow them: eight keyframes of the synthetic box sequence with RealSense-like
+    /// noise at their exact poses moved 1.65 mm / 0.25 deg in a round (almost all towards
+    /// their camera), 0.70 mm / 0.31 deg with this; the field tests' exact views 0.92 -> 0.15
+    /// mm. Perturbed views are registered and move as before (the 1 cm / 3 deg test is
+    /// unchanged). Benches: synthetic `--sync` mean ADD 94.85 -> 95.19, CD 0.180 -> 0.160;
+    /// mustard0 unchanged.
+    pub hold_agreeing_views: bool,
     /// ... and whose render spills out of the observed mask on at most this fraction of its
     /// pixels (beyond a 2-pixel margin). Point-to-plane distance cannot see a pose slid along
     /// the surface: on the synthetic box, views perturbed by 1 cm / 3 deg passed the depth test
@@ -224,6 +235,7 @@ impl Default for FieldConfig {
             final_budget: Duration::from_secs(10),
             register_iterations: 30,
             register_skip_below: 0.001,
+            hold_agreeing_views: true,
             register_skip_max_spill: 0.01,
             register_max_spill_growth: 0.02,
             settle_iterations: 30,

@@ -237,6 +237,8 @@ pub(crate) fn run_round(
     if first && !todo.is_empty() {
         settle(&mut model, field, &known, &base, &cfg)?;
     }
+    // Views kept at registration, whose poses the joint phase holds (`hold_agreeing_views`).
+    let mut held: Vec<usize> = Vec::new();
     let mut reg_losses: Vec<f64> = Vec::new();
     let mut rejected: Vec<usize> = Vec::new();
     let mut unregistered: Vec<usize> = Vec::new();
@@ -287,6 +289,9 @@ pub(crate) fn run_round(
             });
         if agrees {
             report.kept_at_registration.push(k.id);
+            if cfg.hold_agreeing_views {
+                held.push(v);
+            }
         }
         let registered = register && !agrees;
         let start = base[v];
@@ -432,7 +437,7 @@ pub(crate) fn run_round(
         adam.lr.means = cfg.lr.means * decay;
         stats.add(&grads.splats).map_err(diverged)?;
         adam.step(&mut model, &grads.splats).map_err(diverged)?;
-        if v != 0 && frac >= POSE_WARMUP {
+        if v != 0 && frac >= POSE_WARMUP && !held.contains(&v) {
             poses[v].step(
                 &grads.camera,
                 cfg.pose_lr_translation * decay,
@@ -451,7 +456,7 @@ pub(crate) fn run_round(
         {
             let cur: Vec<Se3> = (0..n_kf).map(|i| poses[i].pose(&base[i])).collect();
             debug_errors(field, "before GN", &cur);
-            for &v in selected.iter().filter(|&&v| v != 0) {
+            for &v in selected.iter().filter(|&&v| v != 0 && !held.contains(&v)) {
                 let p = poses[v].pose(&base[v]);
                 let g = align_pose(&model, &field.keyframes[v], &p, &cfg.align)?.0;
                 base[v] = g;

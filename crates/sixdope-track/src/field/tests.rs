@@ -195,10 +195,6 @@ fn perturbed_field(seed: u64) -> (ObjectField, Vec<Se3>) {
     (field, poses)
 }
 
-/// Views whose tracked poses are exact must come out of a round about as good: registering
-/// them against the partial model of the first round moved them by 1-4.6 mm, each passing its
-/// error on to the next (2.6 mm mean after the round), before views that already agree with
-/// the model kept their pose ([`FieldConfig::register_skip_below`]).
 /// The test: the test box's views perturbed by 1 cm / 3 deg, one round. Over eight
 /// perturbations (seeds 11-18) the mean keyframe error must fall at least 3.5x in translation
 /// and in rotation (4.0x / 4.4x; 3.2x / 3.3x before [`FieldConfig::mad_floor`] was raised), and
@@ -245,6 +241,12 @@ fn one_round_reduces_keyframe_pose_error_over_eight_perturbations() {
     assert!(rt >= 3.5 && rr >= 3.5, "{rt:.2}x / {rr:.2}x");
 }
 
+/// Views whose tracked poses are exact must come out of a round about as good: registering
+/// them against the partial model of the first round moved them by 1-4.6 mm, each passing its
+/// error on to the next (2.6 mm mean after the round), before views that already agree with
+/// the model kept their pose ([`FieldConfig::register_skip_below`]); the joint phase then still
+/// moved them by 0.92 mm / 0.32 deg, 0.15 mm / 0.18 deg since it holds them
+/// ([`FieldConfig::hold_agreeing_views`]).
 #[test]
 fn one_round_keeps_exact_keyframe_poses() {
     let gt = gt_box();
@@ -263,7 +265,7 @@ fn one_round_keeps_exact_keyframe_poses() {
         report.kept_at_registration
     );
     assert!(
-        after.0 < 1.0e-3 && after.1 < 0.5f64.to_radians(),
+        after.0 < 0.5e-3 && after.1 < 0.3f64.to_radians(),
         "exact poses moved to {:.2} mm / {:.3} deg",
         after.0 * 1e3,
         after.1.to_degrees()
@@ -945,15 +947,12 @@ fn a_set_stop_flag_ends_an_ordinary_round_early_but_not_the_final_one() {
 /// Exact poses on sensor-like data: eight keyframes of the synthetic cereal box sequence of the
 /// benchmark suite (`sixdope synth --model builtin:box --seed 1 --speed 3 --occluders 1`,
 /// RealSense-like noise, one every 15 frames of the first 120) at their ground-truth poses, one
-/// round. The round moves them by 1.65 mm / 0.25 deg on average, nearly all towards their
-/// camera (mean camera-z error -1.0 mm), while the tracker's keyframes on that sequence are
-/// 1.6 mm off: this floor, not the tracker, is what keeps the field from improving the tracked
-/// poses there. It comes from pose updates during the joint phase: on the same frames read
-/// from a written sequence (1.73 mm with the defaults), poses frozen in the joint phase and an
-/// Adam-only final refinement end at 0.22 mm / 0.08 deg, and 0 / 100 / 300 / 600 joint steps
-/// at 0.72 / 1.28 / 1.73 / 2.00 mm; but freezing them costs the recovery from 1 cm / 3 deg
-/// perturbations (seed 12 of the test above: 2.7x in rotation). The bound (2 mm / 0.4 deg)
-/// guards the floor: with a depth weight of 5 instead of 20 it ends at 1.86 mm / 0.49 deg.
+/// round. They end 0.70 mm / 0.31 deg off on average (mean camera-z error -0.46 mm). Without
+/// [`FieldConfig::hold_agreeing_views`] it was 1.65 mm / 0.25 deg, nearly every view moved
+/// towards its camera (-1.0 mm), more than the tracker's 1.6 mm error on that sequence: pose
+/// steps while the splats are still being fitted drift poses that were right, and the splats
+/// follow (on the same frames read from a written sequence, 0 / 100 / 300 / 600 joint steps
+/// gave 0.72 / 1.28 / 1.73 / 2.00 mm). The test fails without the hold.
 #[test]
 fn exact_poses_on_sensor_like_data_stay_within_the_floor() {
     let cfg = sixdope_synth::SynthConfig {
@@ -999,7 +998,7 @@ fn exact_poses_on_sensor_like_data_stay_within_the_floor() {
         report.flagged
     );
     assert!(
-        t < 2.0e-3 && r < 0.4f64.to_radians(),
+        t < 1.2e-3 && r < 0.45f64.to_radians(),
         "{:.2} mm / {:.3} deg",
         t * 1e3,
         r.to_degrees()
