@@ -222,8 +222,9 @@ pub struct Row {
     /// The same with completeness over only the GT surface the sequence observed
     /// ([`sixdope_eval::chamfer_observed`]), cm.
     pub chamfer_observed_cm: Option<f64>,
-    /// The Chamfer distance as BundleSDF's benchmark scores it (the protocol of the paper's
-    /// tables): the mesh refined onto the GT mesh by point-to-point ICP (2 cm threshold) first,
+    /// The Chamfer distance as BundleSDF's benchmark scores it (`benchmark_ho3d.py`; 6DOPE-GS
+    /// reports its CD beside BundleSDF's, presumably scored the same way): the mesh refined
+    /// onto the GT mesh by point-to-point ICP (2 cm threshold) first,
     /// which takes out a rigid offset between the tracker's object frame and the GT one (an
     /// error of the reference frame's GT pose moves the whole mesh), cm.
     pub chamfer_icp_cm: Option<f64>,
@@ -480,11 +481,11 @@ struct RunChamfer {
 
 /// Chamfer distances (cm) of `OUT/mesh.ply` (tracker's object frame) to the GT mesh (GT object
 /// frame), aligned through the poses of the first frame with both a GT and a tracked pose, as
-/// `sixdope eval --gt-mesh --pred-mesh` does: against the whole GT surface, and with
-/// completeness over the part the sequence observed (`observed`, found by reopening the sequence
-/// with `reopen` as `--visible-from` does, once per suite entry: every configuration shares it).
-/// `Ok(None)` when there is nothing to compare.
-/// Also the BundleSDF protocol (ICP first, whole GT surface).
+/// `sixdope eval --gt-mesh --pred-mesh` does: against the whole GT surface, with completeness
+/// over the part the sequence observed (`observed`, found by reopening the sequence with
+/// `reopen` as `--visible-from` does, once per suite entry: every configuration shares it), and
+/// against the whole GT surface after ICP (BundleSDF's protocol, `--icp`). `Ok(None)` when
+/// there is nothing to compare.
 fn chamfer_of_run(
     out: &Path,
     gt_mesh: Option<&TriMesh>,

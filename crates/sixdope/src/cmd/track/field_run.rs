@@ -266,7 +266,10 @@ impl FieldRun {
     }
 }
 
-/// TSDF truncation of [`fuse_mesh`], in voxels.
+/// TSDF truncation of [`fuse_mesh`], in voxels: five, the default of 2DGS's own TSDF mesh
+/// extraction (fusion of rendered depth, as here). On mustard0 three voxels left more of the
+/// surface open where views graze it: Chamfer distance after ICP 0.399-0.401 cm with three,
+/// 0.370-0.374 cm with five (three runs each).
 const TRUNCATION_VOXELS: f64 = 5.0;
 
 /// TSDF fusion of the field's rendered depth at every keyframe viewpoint (object frame), then
@@ -283,9 +286,6 @@ fn fuse_mesh(
     );
     let half = Vec3::repeat(radius * 1.2);
     let voxel = (radius / 64.0).clamp(0.0015, 0.004);
-    // A truncation of five voxels, 2DGS's default for its TSDF mesh extraction (which 6DOPE-GS
-    // uses). On mustard0 three voxels left more of the surface open where views graze it:
-    // Chamfer distance after ICP 0.399-0.401 cm with three, 0.370-0.372 cm with five.
     let mut vol = sixdope_eval::TsdfVolume::new(
         centre - half,
         centre + half,
