@@ -103,29 +103,53 @@ pub struct LossParts {
     pub total: f64,
 }
 
-/// Box sums over `(2r+1)^2` windows clipped to the image.
+/// Box sums over `(2r+1)^2` windows clipped to the image, as differences of prefix sums along
+/// each row and then down each column. Both passes run row-major with one prefix buffer: the
+/// SSIM of one view takes 27 of these, and with a fresh prefix vector per row and a column-major
+/// second pass they were a sixth of a training round. The additions are the same, in the same
+/// order, as in that version, so the sums are the same to the bit.
 fn box_sum(v: &[f64], w: usize, h: usize, r: usize) -> Vec<f64> {
+    if w == 0 || h == 0 {
+        return Vec::new();
+    }
     let mut tmp = vec![0.0; w * h];
-    for y in 0..h {
-        let row = &v[y * w..(y + 1) * w];
-        let mut pre = vec![0.0; w + 1];
+    let mut pre = vec![0.0; (h + 1) * w];
+    // Four rows at a time: four independent chains of additions instead of one.
+    const ROWS: usize = 4;
+    let mut pre4 = vec![[0.0f64; ROWS]; w + 1];
+    for (rows, outs) in v.chunks(ROWS * w).zip(tmp.chunks_mut(ROWS * w)) {
+        let n = rows.len() / w;
         for x in 0..w {
-            pre[x + 1] = pre[x] + row[x];
+            let mut p = pre4[x];
+            for k in 0..n {
+                p[k] += rows[k * w + x];
+            }
+            pre4[x + 1] = p;
         }
-        for x in 0..w {
-            let (a, b) = (x.saturating_sub(r), (x + r + 1).min(w));
-            tmp[y * w + x] = pre[b] - pre[a];
+        for k in 0..n {
+            for (x, o) in outs[k * w..(k + 1) * w].iter_mut().enumerate() {
+                let (a, b) = (x.saturating_sub(r), (x + r + 1).min(w));
+                *o = pre4[b][k] - pre4[a][k];
+            }
+        }
+    }
+    // Column prefix sums: row y of `pre` holds the sums of rows 0..y of `tmp`.
+    pre[..w].fill(0.0);
+    for y in 0..h {
+        let (done, next) = pre.split_at_mut((y + 1) * w);
+        for ((p, &q), &t) in next[..w]
+            .iter_mut()
+            .zip(&done[y * w..])
+            .zip(&tmp[y * w..(y + 1) * w])
+        {
+            *p = q + t;
         }
     }
     let mut out = vec![0.0; w * h];
-    let mut pre = vec![0.0; h + 1];
-    for x in 0..w {
-        for y in 0..h {
-            pre[y + 1] = pre[y] + tmp[y * w + x];
-        }
-        for y in 0..h {
-            let (a, b) = (y.saturating_sub(r), (y + r + 1).min(h));
-            out[y * w + x] = pre[b] - pre[a];
+    for (y, o) in out.chunks_exact_mut(w).enumerate() {
+        let (a, b) = (y.saturating_sub(r), (y + r + 1).min(h));
+        for ((o, &pb), &pa) in o.iter_mut().zip(&pre[b * w..]).zip(&pre[a * w..]) {
+            *o = pb - pa;
         }
     }
     out
@@ -134,7 +158,11 @@ fn box_sum(v: &[f64], w: usize, h: usize, r: usize) -> Vec<f64> {
 /// Weighted mean SSIM `sum_q wq S_q` of one channel and its gradient with respect to `x`.
 fn ssim_weighted(x: &[f64], y: &[f64], wq: &[f64], w: usize, h: usize) -> (f64, Vec<f64>) {
     let r = SSIM_RADIUS;
-    let n = box_sum(&vec![1.0; w * h], w, h, r);
+    // Pixels per clipped window (what a box sum of ones gives, exactly).
+    let span = |i: usize, len: usize| ((i + r + 1).min(len) - i.saturating_sub(r)) as f64;
+    let n: Vec<f64> = (0..w * h)
+        .map(|q| span(q % w, w) * span(q / w, h))
+        .collect();
     let sx = box_sum(x, w, h, r);
     let sy = box_sum(y, w, h, r);
     let xx: Vec<f64> = x.iter().map(|v| v * v).collect();
@@ -415,6 +443,29 @@ mod tests {
         out.distortion[(2, 3)] = 0.5;
         let (pos, _) = view_loss(&out, &target, &wts, false);
         assert!((pos.distortion - (neg.distortion + 0.5 / (w * h) as f64)).abs() < 1e-12);
+    }
+
+    #[test]
+    fn box_sums_equal_the_clipped_window_sums() {
+        let (w, h) = (13, 9);
+        let v: Vec<f64> = (0..w * h)
+            .map(|i| ((i * 7919) % 101) as f64 / 100.0 - 0.3)
+            .collect();
+        for r in [0, 1, 3, 8] {
+            let got = box_sum(&v, w, h, r);
+            for y in 0..h {
+                for x in 0..w {
+                    let mut want = 0.0;
+                    for yy in y.saturating_sub(r)..(y + r + 1).min(h) {
+                        for xx in x.saturating_sub(r)..(x + r + 1).min(w) {
+                            want += v[yy * w + xx];
+                        }
+                    }
+                    let g = got[y * w + x];
+                    assert!((g - want).abs() < 1e-12, "r {r} ({x}, {y}): {g} vs {want}");
+                }
+            }
+        }
     }
 
     #[test]
