@@ -96,6 +96,15 @@ fn ablation_runs_every_configuration_and_averages_them() {
             assert_eq!(a[0], kf["tracked_mm"], "{c}");
             assert_eq!(a[1], kf["refined_mm"], "{c}");
         }
+        // ... and how many refined poses reached the tracker while it tracked.
+        if c == "tracker_only" {
+            assert!(r["field_poses_to_tracker"].is_null(), "{c}");
+        } else {
+            assert_eq!(
+                r["field_poses_to_tracker"], s["field"]["poses_applied"],
+                "{c}"
+            );
+        }
     }
     let means = json["means"].as_array().unwrap();
     assert_eq!(means.len(), 5);

@@ -237,6 +237,11 @@ pub struct Row {
     /// Mean ADD of the keyframe poses as tracked and after the field's refinement, mm (with
     /// the field and ground truth; see `track`'s `keyframe_add`).
     pub keyframe_add_mm: Option<[f64; 2]>,
+    /// Refined keyframe poses the field handed to the tracker while it was tracking (with the
+    /// field; `track`'s `poses_applied`). Only these can change the ADD of later frames: the
+    /// rounds that end after the last frame refine the keyframes and the mesh but not a
+    /// tracked pose, so with 0 the ADD equals the tracker's alone.
+    pub field_poses_to_tracker: Option<usize>,
     /// Why a metric is missing (e.g. the Chamfer distance failed), if any.
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub notes: Vec<String>,
@@ -627,6 +632,7 @@ fn run_entry(
             .as_ref()
             .and_then(|f| f.keyframe_add.as_ref())
             .map(|k| [k.tracked_mm, k.refined_mm]),
+        field_poses_to_tracker: run.summary.field.as_ref().map(|f| f.poses_applied),
         notes,
         error: None,
     })
@@ -701,7 +707,7 @@ pub fn markdown(title: &str, rows: &[Row], ablation: bool) -> String {
     let cfg_head = if ablation { " configuration |" } else { "" };
     let cfg_rule = if ablation { "---|" } else { "" };
     let mut s = format!(
-        "## {title}\n\n| sequence |{cfg_head} frames | ADD-S AUC | ADD AUC | CD (cm) | CD obs (cm) | CD ICP (cm) | ms/frame | lost | KF ADD (mm) tracked / field |\n|---|{cfg_rule}---:|---:|---:|---:|---:|---:|---:|---:|---:|\n"
+        "## {title}\n\n| sequence |{cfg_head} frames | ADD-S AUC | ADD AUC | CD (cm) | CD obs (cm) | CD ICP (cm) | ms/frame | lost | KF ADD (mm) tracked / field | KF poses to tracker |\n|---|{cfg_rule}---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n"
     );
     let repeated = rows.iter().any(|r| r.run > 1);
     for r in rows {
@@ -717,7 +723,7 @@ pub fn markdown(title: &str, rows: &[Row], ablation: bool) -> String {
         };
         if let Some(e) = &r.error {
             s.push_str(&format!(
-                "| {name} |{cfg} failed: {} | | | | | | | | |\n",
+                "| {name} |{cfg} failed: {} | | | | | | | | | |\n",
                 e.replace('|', "/").replace('\n', " ")
             ));
             continue;
@@ -725,8 +731,11 @@ pub fn markdown(title: &str, rows: &[Row], ablation: bool) -> String {
         let kf = r
             .keyframe_add_mm
             .map_or("–".to_string(), |[a, b]| format!("{a:.2} / {b:.2}"));
+        let used = r
+            .field_poses_to_tracker
+            .map_or("–".to_string(), |n| n.to_string());
         s.push_str(&format!(
-            "| {name} |{cfg} {} | {} | {} | {} | {} | {} | {:.1} | {} | {kf} |\n",
+            "| {name} |{cfg} {} | {} | {} | {} | {} | {} | {:.1} | {} | {kf} | {used} |\n",
             r.frames,
             fmt_opt(r.adds_auc, 2),
             fmt_opt(r.add_auc, 2),
@@ -756,7 +765,7 @@ pub fn markdown(title: &str, rows: &[Row], ablation: bool) -> String {
         }
     } else {
         s.push_str(&format!(
-            "| **mean** | | {} | {} | {} | {} | {} | {} | | |\n",
+            "| **mean** | | {} | {} | {} | {} | {} | {} | | | |\n",
             fmt_opt(mean_of(rows, |r| r.adds_auc), 2),
             fmt_opt(mean_of(rows, |r| r.add_auc), 2),
             fmt_opt(mean_of(rows, |r| r.chamfer_cm), 3),
@@ -918,6 +927,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                         lost: 0,
                         splats: 0,
                         keyframe_add_mm: None,
+                        field_poses_to_tracker: None,
                         notes: Vec::new(),
                         error: Some(format!("{err:#}")),
                     }
@@ -971,6 +981,7 @@ mod tests {
             lost: 0,
             splats: 0,
             keyframe_add_mm: None,
+            field_poses_to_tracker: None,
             notes: Vec::new(),
             error: None,
         }
@@ -983,7 +994,7 @@ mod tests {
         failed.error = Some("boom\nsecond line".into());
         let md = markdown("t", &[ok("a", 90.0), ok("b", 100.0), failed], false);
         assert!(
-            md.contains("| **mean** | | 95.00 | 90.00 | – | – | – | 20.0 | | |"),
+            md.contains("| **mean** | | 95.00 | 90.00 | – | – | – | 20.0 | | | |"),
             "{md}"
         );
         assert!(md.contains("failed: boom second line"));
