@@ -104,8 +104,10 @@ pub struct LossParts {
 }
 
 /// Box sums over `(2r+1)^2` windows clipped to the image, as differences of prefix sums along
-/// each row and then down each column. Both passes run row-major with one prefix buffer: the
-/// SSIM of one view takes 27 of these, and with a fresh prefix vector per row and a column-major
+/// each row and then down each column. Both passes run row-major with one prefix buffer, four
+/// rows' prefix chains at a time (about 4 % of a round's CPU time against one row at a time:
+/// `perf stat` task-clock of the `exact_poses_on_sensor` test, 7.34-7.40 vs 7.65-7.79 s). The
+/// SSIM of one view takes 24 of these; with a fresh prefix vector per row and a column-major
 /// second pass they were a sixth of a training round. The additions are the same, in the same
 /// order, as in that version, so the sums are the same to the bit.
 fn box_sum(v: &[f64], w: usize, h: usize, r: usize) -> Vec<f64> {
