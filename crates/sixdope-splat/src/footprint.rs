@@ -78,6 +78,17 @@ impl Footprints {
         &self.spans[first + (ya - top)..=first + (yb - top)]
     }
 
+    /// Reads a word of each cache line the `f32` kernels use of splat `j`'s footprint (its
+    /// offset, first row span and planes) and folds them into the result: see
+    /// [`crate::raster32`]'s `touch_ahead`.
+    #[inline(always)]
+    pub(crate) fn touch(&self, j: usize) -> u64 {
+        let o = self.offsets[j];
+        let [a, _, c] = &self.planes[j];
+        let span = self.spans.get(o).map_or(0, |s| s.0 as u64);
+        o as u64 ^ span ^ a[0].to_bits() ^ c[2].to_bits()
+    }
+
     /// The cofactor planes `[A, B, C]` of splat `j`.
     #[inline(always)]
     pub(crate) fn planes(&self, j: usize) -> &[[f64; 3]; 3] {

@@ -385,6 +385,35 @@ fn entry(
     any.then_some((ya - y0, yb - y0, out))
 }
 
+/// List entries read ahead of the kernels by [`touch_ahead`].
+const AHEAD: usize = 16;
+
+/// Reads a word of each cache line the kernels will use of list entries `from..from + AHEAD`
+/// (their `Projected` record and footprint) and folds them into the result, which the caller
+/// hands to `black_box`. The depth-sorted records of a large model do not fit in L2 (the 100k
+/// scene's visible splats take 12 MB), and a tile's entries are scattered through them: without
+/// this the hottest instructions of the forward kernel were the first loads of an entry's row
+/// spans and record (`perf annotate`: 10 % and 7 % of it at 100k, 5 % and 3 % at 20k). These
+/// independent loads are issued together and overlap (a software prefetch without `unsafe`).
+/// Measured with `perf stat` task-clock of `raster_timing 40 20k f32` on 1 thread: 2556-2624
+/// ms against 2664-2737 without (three pairs), about 3.5 %; `raster_timing 6 100k f32`:
+/// 3481-3527 against 3552-3599 ms, scene set-up included.
+#[inline(always)]
+fn touch_ahead(proj: &[Projected], fp: &Footprints, list: &[u32], from: usize) -> u64 {
+    let mut acc = 0u64;
+    for &e in list.iter().skip(from).take(AHEAD) {
+        let s = &proj[e as usize];
+        acc ^= fp.touch(e as usize)
+            ^ s.bbox[1] as u64
+            ^ s.m[8].to_bits()
+            ^ s.mean2d[0].to_bits()
+            ^ s.m_cut.to_bits()
+            ^ s.color[0].to_bits()
+            ^ s.normal[2].to_bits();
+    }
+    acc
+}
+
 /// Forward pass of all tiles; returns per tile its pixels (row-major).
 pub(crate) fn forward(proj: &[Projected], fp: &Footprints, tiles: &Tiles) -> Vec<Vec<PixelOut>> {
     tiles.par_map(|list, rect| forward_tile(proj, fp, list, rect))
@@ -484,9 +513,13 @@ fn forward_tile(
         count: [list.len() as u32; LEN],
         remaining: tw * th,
     };
+    let mut touched = 0u64;
     for (j, &e) in list.iter().enumerate() {
         if f.remaining == 0 {
             break;
+        }
+        if j % AHEAD == 0 {
+            touched ^= touch_ahead(proj, fp, list, j + AHEAD);
         }
         let e = e as usize;
         let s = &proj[e];
@@ -496,6 +529,7 @@ fn forward_tile(
         let l = local(s, fp.planes(e), x0, y0);
         composite_entry(&mut f, &l, ya, yb, &sp, j);
     }
+    std::hint::black_box(touched);
     let Fwd {
         t,
         color,
@@ -632,7 +666,11 @@ where
     let mut e_aft = [0.0f32; LEN];
     let mut grads = vec![ProjGrad::default(); list.len()];
     let n = max_count.min(list.len());
+    let mut touched = 0u64;
     for j in (0..n).rev() {
+        if (n - 1 - j) % AHEAD == 0 {
+            touched ^= touch_ahead(proj, fp, list, j.saturating_sub(2 * AHEAD - 1));
+        }
         let e = list[j] as usize;
         let s = &proj[e];
         let Some((ya, yb, sp)) = entry(fp, e, s, rect) else {
@@ -776,6 +814,7 @@ where
             },
         );
     }
+    std::hint::black_box(touched);
     grads
 }
 
