@@ -953,6 +953,11 @@ fn a_set_stop_flag_ends_an_ordinary_round_early_but_not_the_final_one() {
 /// steps while the splats are still being fitted drift poses that were right, and the splats
 /// follow (on the same frames read from a written sequence, 0 / 100 / 300 / 600 joint steps
 /// gave 0.72 / 1.28 / 1.73 / 2.00 mm). The test fails without the hold.
+///
+/// It also bounds how far the model's surface lies inside the true one. The median signed
+/// distance of the opaque splat centres to the box is -1.00 mm: the fit deflates the model,
+/// which pulls every view toward its camera. With no photometric term it is -0.34 mm; with SSIM
+/// alone -1.69 mm and without the distortion term -1.60 mm, both of which fail the bound.
 #[test]
 fn exact_poses_on_sensor_like_data_stay_within_the_floor() {
     let cfg = sixdope_synth::SynthConfig {
@@ -1003,4 +1008,31 @@ fn exact_poses_on_sensor_like_data_stay_within_the_floor() {
         t * 1e3,
         r.to_degrees()
     );
+    // Signed distance (outside positive) of the splat centres to the box, which is its mesh's
+    // bounding box in the object frame.
+    let mesh = synth.model_mesh();
+    let (lo, hi) = mesh.vertices.iter().fold(
+        (Vec3::repeat(f64::INFINITY), Vec3::repeat(f64::NEG_INFINITY)),
+        |(lo, hi), v| (lo.inf(v), hi.sup(v)),
+    );
+    let (centre, half) = ((lo + hi) / 2.0, (hi - lo) / 2.0);
+    let mut sdf: Vec<f64> = field
+        .model
+        .means
+        .iter()
+        .zip(&field.model.opacity_logits)
+        .filter(|(_, o)| **o > 0.0)
+        .map(|(m, _)| {
+            let q = (Vec3::from(*m) - centre).abs() - half;
+            q.sup(&Vec3::zeros()).norm() + q.max().min(0.0)
+        })
+        .collect();
+    sdf.sort_by(f64::total_cmp);
+    let median = sdf[sdf.len() / 2];
+    eprintln!(
+        "median signed distance of {} opaque splat centres to the box: {:.2} mm",
+        sdf.len(),
+        median * 1e3
+    );
+    assert!(median > -1.3e-3, "{:.2} mm", median * 1e3);
 }
