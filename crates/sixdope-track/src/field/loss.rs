@@ -103,9 +103,16 @@ pub struct LossParts {
     pub total: f64,
 }
 
+/// The indices `a..b` of the window of radius `r` about index `i`, clipped to `0..len`.
+#[inline]
+fn window(i: usize, r: usize, len: usize) -> (usize, usize) {
+    (i.saturating_sub(r), (i + r + 1).min(len))
+}
+
 /// Box sums over `(2r+1)^2` windows clipped to the image, as differences of prefix sums along
-/// each row and then down each column. Both passes run row-major with one prefix buffer, four
-/// rows' prefix chains at a time (about 4 % of a round's CPU time against one row at a time:
+/// each row and then down each column. Both passes run row-major, each with one prefix buffer;
+/// the row pass runs four rows' prefix chains at a time (about 4 % of a round's CPU time
+/// against one row at a time:
 /// `perf stat` task-clock of the `exact_poses_on_sensor` test, 7.34-7.40 vs 7.65-7.79 s). The
 /// SSIM of one view takes 24 of these; with a fresh prefix vector per row and a column-major
 /// second pass they were a sixth of a training round. The additions are the same, in the same
@@ -130,7 +137,7 @@ fn box_sum(v: &[f64], w: usize, h: usize, r: usize) -> Vec<f64> {
         }
         for k in 0..n {
             for (x, o) in outs[k * w..(k + 1) * w].iter_mut().enumerate() {
-                let (a, b) = (x.saturating_sub(r), (x + r + 1).min(w));
+                let (a, b) = window(x, r, w);
                 *o = pre4[b][k] - pre4[a][k];
             }
         }
@@ -149,7 +156,7 @@ fn box_sum(v: &[f64], w: usize, h: usize, r: usize) -> Vec<f64> {
     }
     let mut out = vec![0.0; w * h];
     for (y, o) in out.chunks_exact_mut(w).enumerate() {
-        let (a, b) = (y.saturating_sub(r), (y + r + 1).min(h));
+        let (a, b) = window(y, r, h);
         for ((o, &pb), &pa) in o.iter_mut().zip(&pre[b * w..]).zip(&pre[a * w..]) {
             *o = pb - pa;
         }
@@ -161,7 +168,10 @@ fn box_sum(v: &[f64], w: usize, h: usize, r: usize) -> Vec<f64> {
 fn ssim_weighted(x: &[f64], y: &[f64], wq: &[f64], w: usize, h: usize) -> (f64, Vec<f64>) {
     let r = SSIM_RADIUS;
     // Pixels per clipped window (what a box sum of ones gives, exactly).
-    let span = |i: usize, len: usize| ((i + r + 1).min(len) - i.saturating_sub(r)) as f64;
+    let span = |i: usize, len: usize| {
+        let (a, b) = window(i, r, len);
+        (b - a) as f64
+    };
     let n: Vec<f64> = (0..w * h)
         .map(|q| span(q % w, w) * span(q / w, h))
         .collect();

@@ -1010,11 +1010,7 @@ fn exact_poses_on_sensor_like_data_stay_within_the_floor() {
     );
     // Signed distance (outside positive) of the splat centres to the box, which is its mesh's
     // bounding box in the object frame.
-    let mesh = synth.model_mesh();
-    let (lo, hi) = mesh.vertices.iter().fold(
-        (Vec3::repeat(f64::INFINITY), Vec3::repeat(f64::NEG_INFINITY)),
-        |(lo, hi), v| (lo.inf(v), hi.sup(v)),
-    );
+    let (lo, hi) = synth.model_mesh().bounds().unwrap();
     let (centre, half) = ((lo + hi) / 2.0, (hi - lo) / 2.0);
     let mut sdf: Vec<f64> = field
         .model
