@@ -1,0 +1,172 @@
+//! Measures how close one object-field round brings keyframe poses to the truth: the keyframes
+//! of a synthetic sequence (every `--step`-th frame of `builtin:box`), all but the first at
+//! their true pose perturbed by `--mm` / `--deg` in random directions, one or more rounds, and
+//! the mean keyframe error before and after each (translation, rotation, and the translation
+//! error's camera-z mean and image-plane mean, in millimetres). With `--mm 0 --deg 0` it shows
+//! the round's fixed point: where it moves exact poses to. A tuning aid for the field's
+//! accuracy against the tracker's (about 2 mm on the synthetic bench).
+//!
+//! `cargo run --release -p sixdope-track --example field_floor -- [OPTIONS]`, options (defaults
+//! in brackets): `--mm F` [2], `--deg F` [0.5], `--seeds N` [4], `--rounds N` [1], `--views N`
+//! [8], `--step N` [15], `--noise none|low|realsense` [realsense], `--occluders N` [1],
+//! `--no-register` (views keep their start pose until the joint phase), `--skip-below MM`
+//! (`register_skip_below`), `--no-hold` (`hold_agreeing_views` off), `--ssim F`
+//! (`loss.ssim_lambda`), `--rgb F` (`loss.rgb`), `--depth F` (`loss.depth`), `--dist F`
+//! (`loss.distortion`).
+//!
+//! Measured (2026-12-18, the defaults, 4 seeds): 2.00 mm / 0.50 deg -> 2.31 mm / 0.42 deg, the
+//! camera-z error going from -0.13 to -1.08 mm (the model lies inside the surface and pulls
+//! every view towards its camera); with `--no-register` 1.80 mm / 0.38 deg. From exact poses on
+//! noise-free data (`--mm 0 --deg 0 --noise none --occluders 0 --seeds 1`) without the holds
+//! (`--no-hold --skip-below 0`) a round ends 2.49 mm / 0.28 deg from the truth: registering
+//! each view against the splats of the views before it moves it 1.2-3.7 mm, growing along the
+//! chain, and the joint phase does not undo it (1.49 mm with `--no-register`; 1.07 mm / 0.51
+//! deg with `--rgb 0`, registering).
+
+use rand::{Rng, SeedableRng};
+use sixdope_geom::{Se3, Vec3, so3};
+use sixdope_synth::{NoiseLevel, SynthConfig, Synthesizer};
+use sixdope_track::field::{FieldConfig, KeyframeInput, ObjectField};
+
+/// Command-line settings.
+struct Args {
+    mm: f64,
+    deg: f64,
+    seeds: u64,
+    rounds: usize,
+    views: usize,
+    step: usize,
+    noise: NoiseLevel,
+    occluders: usize,
+    field: FieldConfig,
+}
+
+fn parse() -> Result<Args, String> {
+    let mut a = Args {
+        mm: 2.0,
+        deg: 0.5,
+        seeds: 4,
+        rounds: 1,
+        views: 8,
+        step: 15,
+        noise: NoiseLevel::Realsense,
+        occluders: 1,
+        field: FieldConfig::default(),
+    };
+    let mut it = std::env::args().skip(1);
+    while let Some(flag) = it.next() {
+        let mut value = || it.next().ok_or_else(|| format!("{flag} needs a value"));
+        let num = |v: String| v.parse::<f64>().map_err(|e| format!("{flag} {v}: {e}"));
+        match flag.as_str() {
+            "--mm" => a.mm = num(value()?)?,
+            "--deg" => a.deg = num(value()?)?,
+            "--seeds" => a.seeds = num(value()?)? as u64,
+            "--rounds" => a.rounds = num(value()?)? as usize,
+            "--views" => a.views = (num(value()?)? as usize).max(2),
+            "--step" => a.step = (num(value()?)? as usize).max(1),
+            "--noise" => a.noise = value()?.parse()?,
+            "--occluders" => a.occluders = num(value()?)? as usize,
+            "--no-register" => a.field.register_iterations = 0,
+            "--skip-below" => a.field.register_skip_below = num(value()?)? * 1e-3,
+            "--no-hold" => a.field.hold_agreeing_views = false,
+            "--ssim" => a.field.loss.ssim_lambda = num(value()?)?,
+            "--rgb" => a.field.loss.rgb = num(value()?)?,
+            "--depth" => a.field.loss.depth = num(value()?)?,
+            "--dist" => a.field.loss.distortion = num(value()?)?,
+            other => return Err(format!("unknown option {other} (see the example's docs)")),
+        }
+    }
+    Ok(a)
+}
+
+/// Rotation by `angle` about a random axis through the object origin and a move of `t` metres
+/// in a random direction.
+fn perturb(p: &Se3, t: f64, angle: f64, rng: &mut impl Rng) -> Se3 {
+    let mut unit = || {
+        Vec3::new(
+            rng.random_range(-1.0..1.0),
+            rng.random_range(-1.0..1.0),
+            rng.random_range(-1.0..1.0),
+        )
+        .normalize()
+    };
+    Se3::new(
+        so3::exp(&(unit() * angle)) * p.rotation,
+        p.translation + unit() * t,
+    )
+}
+
+/// Mean over the keyframes but the first (fixed) of: translation error, rotation error (deg),
+/// camera-frame z error, image-plane error; millimetres.
+fn errors(poses: &[(usize, Se3)], gt: &[Se3]) -> [f64; 4] {
+    let mut sum = [0.0; 4];
+    let mut n = 0.0;
+    for (id, p) in poses.iter().filter(|(id, _)| *id != 0) {
+        let Some(g) = gt.get(*id) else { continue };
+        let d = (p.translation - g.translation) * 1e3;
+        sum[0] += d.norm();
+        sum[1] += so3::angle_between(&p.rotation, &g.rotation).to_degrees();
+        sum[2] += d.z;
+        sum[3] += d.x.hypot(d.y);
+        n += 1.0;
+    }
+    sum.map(|s| s / f64::max(n, 1.0))
+}
+
+fn fmt(e: &[f64; 4]) -> String {
+    format!(
+        "{:.2} mm / {:.2} deg (z {:+.2}, xy {:.2})",
+        e[0], e[1], e[2], e[3]
+    )
+}
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let a = parse()?;
+    let synth = Synthesizer::new(&SynthConfig {
+        frames: a.views * a.step,
+        seed: 1,
+        speed_deg: 3.0,
+        occluders: a.occluders,
+        noise: a.noise,
+        ..Default::default()
+    })?;
+    let camera = synth.camera();
+    let mut mean = vec![[0.0; 4]; a.rounds + 1];
+    for seed in 0..a.seeds {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(100 + seed);
+        let mut field = ObjectField::new(a.field.clone());
+        let mut gt = Vec::new();
+        for i in (0..a.views).map(|v| v * a.step) {
+            let f = synth.frame(i);
+            let pose = *f.pose.se3();
+            let start = if gt.is_empty() {
+                pose
+            } else {
+                perturb(&pose, a.mm * 1e-3, a.deg.to_radians(), &mut rng)
+            };
+            gt.push(pose);
+            field.add_keyframe(KeyframeInput {
+                id: gt.len() - 1,
+                rgb: f.rgb,
+                depth: f.depth,
+                mask: f.mask,
+                camera,
+                t_cam_obj: start,
+            })?;
+        }
+        let mut line = format!("seed {seed}: ");
+        let before = errors(&field.keyframe_poses(), &gt);
+        line += &fmt(&before);
+        mean[0] = std::array::from_fn(|k| mean[0][k] + before[k] / a.seeds as f64);
+        for r in 0..a.rounds {
+            let report = field.run_round()?;
+            let after = errors(&report.poses, &gt);
+            line += &format!(" -> {}", fmt(&after));
+            mean[r + 1] = std::array::from_fn(|k| mean[r + 1][k] + after[k] / a.seeds as f64);
+        }
+        println!("{line}");
+    }
+    let all: Vec<String> = mean.iter().map(fmt).collect();
+    println!("mean over {} seeds: {}", a.seeds, all.join(" -> "));
+    Ok(())
+}
