@@ -12,7 +12,8 @@
 //! `--no-register` (views keep their start pose until the joint phase), `--skip-below MM`
 //! (`register_skip_below`), `--no-hold` (`hold_agreeing_views` off), `--ssim F`
 //! (`loss.ssim_lambda`), `--rgb F` (`loss.rgb`), `--depth F` (`loss.depth`), `--dist F`
-//! (`loss.distortion`).
+//! (`loss.distortion`), `--max-crop N` (`max_crop`, pixels), `--align-crop N`
+//! (`align_crop`, pixels).
 //!
 //! Measured (2026-12-18, the defaults, 4 seeds): 2.00 mm / 0.50 deg -> 2.31 mm / 0.42 deg, the
 //! camera-z error going from -0.13 to -1.08 mm (the model lies inside the surface and pulls
@@ -22,6 +23,12 @@
 //! each view against the splats of the views before it moves it 1.2-3.7 mm, growing along the
 //! chain, and the joint phase does not undo it (1.49 mm with `--no-register`; 1.07 mm / 0.51
 //! deg with `--rgb 0`, registering).
+//!
+//! The crop resolution matters (`--max-crop`, default 96: the box's 284 px crop at 1/3 scale):
+//! from exact poses as above 2.49 mm at 96, 1.92 at 192, 1.62 at 288; from 2 mm / 0.5 deg
+//! (seeds 0-1) 2.19 mm at 96 and 1.77 at 192, and with `--no-register` 1.57 and 1.28, for about
+//! 2.5x the time at 192. As the default, 192 fails the field tests' 1 cm / 3 deg test (seed 13:
+//! 4.55x / 2.81x) and the Gauss-Newton test against the GT splats.
 
 use rand::{Rng, SeedableRng};
 use sixdope_geom::{Se3, Vec3, so3};
@@ -73,6 +80,8 @@ fn parse() -> Result<Args, String> {
             "--rgb" => a.field.loss.rgb = num(value()?)?,
             "--depth" => a.field.loss.depth = num(value()?)?,
             "--dist" => a.field.loss.distortion = num(value()?)?,
+            "--max-crop" => a.field.max_crop = num(value()?)? as usize,
+            "--align-crop" => a.field.align_crop = num(value()?)? as usize,
             other => return Err(format!("unknown option {other} (see the example's docs)")),
         }
     }
