@@ -2,7 +2,7 @@
 //! of a synthetic sequence (every `--step`-th frame of `builtin:box`), all but the first at
 //! their true pose perturbed by `--mm` / `--deg` in random directions, one or more rounds, and
 //! the mean keyframe error before and after each (translation, rotation, and the translation
-//! error's camera-z mean and image-plane mean, in millimetres). With `--mm 0 --deg 0` it shows
+//! error's camera-z mean and image-plane mean, in millimetres) with the round's wall time. With `--mm 0 --deg 0` it shows
 //! the round's fixed point: where it moves exact poses to. A tuning aid for the field's
 //! accuracy against the tracker's (about 2 mm on the synthetic bench).
 //!
@@ -170,7 +170,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         for r in 0..a.rounds {
             let report = field.run_round()?;
             let after = errors(&report.poses, &gt);
-            line += &format!(" -> {}", fmt(&after));
+            line += &format!(
+                " -> {} in {:.1} s",
+                fmt(&after),
+                report.duration.as_secs_f64()
+            );
             mean[r + 1] = std::array::from_fn(|k| mean[r + 1][k] + after[k] / a.seeds as f64);
         }
         println!("{line}");
