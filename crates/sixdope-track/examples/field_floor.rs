@@ -2,9 +2,12 @@
 //! of a synthetic sequence (every `--step`-th frame of `builtin:box`), all but the first at
 //! their true pose perturbed by `--mm` / `--deg` in random directions, one or more rounds, and
 //! the mean keyframe error before and after each (translation, rotation, and the translation
-//! error's camera-z mean and image-plane mean, in millimetres) with the round's wall time. With `--mm 0 --deg 0` it shows
-//! the round's fixed point: where it moves exact poses to. A tuning aid for the field's
-//! accuracy against the tracker's (about 2 mm on the synthetic bench).
+//! error's camera-z mean and image-plane mean, in millimetres) with the round's wall time. With
+//! `--mm 0 --deg 0` it shows the round's fixed point: where it moves exact poses to. A tuning
+//! aid for the field's accuracy against the tracker's (about 2 mm on the synthetic bench).
+//!
+//! `perturb` is the field tests' perturbation (`field::tests::perturb`, private to that test
+//! module), repeated here so that the figures match the tests' kind of start.
 //!
 //! `cargo run --release -p sixdope-track --example field_floor -- [OPTIONS]`, options (defaults
 //! in brackets): `--mm F` [2], `--deg F` [0.5], `--seeds N` [4], `--rounds N` [1], `--views N`
