@@ -203,10 +203,11 @@ pub struct FieldConfig {
     pub max_scale_fraction: f64,
     /// Cap on the number of splats.
     pub max_splats: usize,
-    /// A keyframe whose refined pose differs from its pose before the round by more than this
-    /// translation (metres) keeps its old pose (with a warning). The translation is that of
-    /// `T_new * T_old^-1` in the camera frame, so it includes the lever arm of a rotation about
-    /// the camera (6 deg at 0.6 m is about 60 mm) and not only how far the object moved.
+    /// A keyframe whose refined pose moves the model's centre by more than this (metres, in
+    /// its camera) from where its pose before the round put it keeps its old pose (with a
+    /// warning). The translation of `T_new * T_old^-1` would also count the lever arm of a
+    /// turn about the object (9 deg at 0.65 m is about 100 mm), which kept every correction of
+    /// a spin beyond about 4 deg out.
     pub max_pose_change_translation: f64,
     /// ... or by more than this rotation (radians).
     pub max_pose_change_rotation: f64,

@@ -596,12 +596,13 @@ pub(crate) fn run_round(
             flagged.push(id);
         }
         let rel = refined[i] * orig[i].inverse();
-        let jump = rel.translation.norm() > cfg.max_pose_change_translation
-            || rel.angle() > cfg.max_pose_change_rotation;
+        let moved = centre_shift(&refined[i], &orig[i], &centre);
+        let jump =
+            moved > cfg.max_pose_change_translation || rel.angle() > cfg.max_pose_change_rotation;
         if jump {
             report.warnings.push(format!(
                 "keyframe {id}: refined pose moved {:.1} mm / {:.1} deg, kept the old one",
-                rel.translation.norm() * 1e3,
+                moved * 1e3,
                 rel.angle().to_degrees()
             ));
         }
@@ -630,6 +631,14 @@ pub(crate) fn run_round(
     field.pending = 0;
     report.duration = start.elapsed();
     Ok(report)
+}
+
+/// How far (metres, in the camera) the pose `t_new` puts the object-frame point `centre` from
+/// where `t_old` put it: the size of a pose change as the camera sees the object move. A turn
+/// about the object's centre moves it nowhere, whereas the translation of `t_new * t_old^-1`
+/// would count its lever arm about the camera (9 deg at 0.65 m is about 100 mm).
+pub(crate) fn centre_shift(t_new: &Se3, t_old: &Se3, centre: &Vec3) -> f64 {
+    (t_new.transform_point(centre) - t_old.transform_point(centre)).norm()
 }
 
 /// Splat-only steps ([`super::FieldConfig::settle_iterations`]) over the registered views

@@ -473,6 +473,35 @@ fn keyframe_without_depth_is_skipped() {
 }
 
 #[test]
+fn jump_test_measures_the_object_not_the_lever_arm() {
+    // A keyframe 0.65 m away whose refined pose turns the object 9 deg about its centre (a spin
+    // the tracker missed): the camera sees the object stay where it was, and the default jump
+    // limit (50 mm) must let the correction through, though `T_new * T_old^-1` translates by
+    // about 100 mm.
+    let centre = Vec3::new(0.01, -0.02, 0.03);
+    let old = look_at(0.4, 0.3, 0.65) * Se3::new(Mat3::identity(), -centre);
+    let turn = Se3::new(
+        so3::exp(&Vec3::new(0.2, 0.9, -0.3).normalize().scale(0.157)),
+        Vec3::zeros(),
+    );
+    let about_centre =
+        |t: &Se3| Se3::new(Mat3::identity(), centre) * *t * Se3::new(Mat3::identity(), -centre);
+    let new = old * about_centre(&turn);
+    let cfg = FieldConfig::default();
+    let lever = (new * old.inverse()).translation.norm();
+    assert!(lever > cfg.max_pose_change_translation, "lever arm {lever}");
+    let shift = round::centre_shift(&new, &old, &centre);
+    assert!(shift < 1e-9, "turn about the centre moved it {shift} m");
+    // A slide of the object by 6 cm in the camera is a jump; by 2 cm it is not.
+    for (d, jump) in [(0.06, true), (0.02, false)] {
+        let slid = Se3::new(Mat3::identity(), Vec3::new(d, 0.0, 0.0)) * old;
+        let shift = round::centre_shift(&slid, &old, &centre);
+        assert!((shift - d).abs() < 1e-12, "{shift} vs {d}");
+        assert_eq!(shift > cfg.max_pose_change_translation, jump);
+    }
+}
+
+#[test]
 fn opacity_percentile_pruning_as_specified() {
     let mk = |opac: &[f64]| {
         let mut m = SplatModel::new();
