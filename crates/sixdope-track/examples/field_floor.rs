@@ -16,7 +16,14 @@
 //! (`register_skip_below`), `--no-hold` (`hold_agreeing_views` off), `--ssim F`
 //! (`loss.ssim_lambda`), `--rgb F` (`loss.rgb`), `--depth F` (`loss.depth`), `--dist F`
 //! (`loss.distortion`), `--max-crop N` (`max_crop`, pixels), `--align-crop N`
-//! (`align_crop`, pixels).
+//! (`align_crop`, pixels); `--model builtin:box|builtin:can|OBJ` [builtin:box] and
+//! `--synth-seed N` [1] (the sequence, as `sixdope synth`), `--total N` (its length, frames;
+//! default `views * step`), `--frames A,B,..` (the keyframes' frame indices, replacing
+//! `--views` / `--step`), `--start DIR` (start from the poses a `sixdope track` run wrote to
+//! `OUT/poses` instead of perturbed ones, aligned to the truth at the first keyframe),
+//! `--later N` (the last N keyframes join only before the second round), `--per-view` (each
+//! keyframe's error before / after, mm and deg), `--batch N` (as `sixdope track --sync`: a
+//! round after every N keyframes, then the final round; prints the errors after the final one).
 //!
 //! Measured (2026-12-18, the defaults, 4 seeds): 2.00 mm / 0.50 deg -> 2.31 mm / 0.42 deg, the
 //! camera-z error going from -0.13 to -1.08 mm (the model lies inside the surface and pulls
@@ -32,6 +39,13 @@
 //! (seeds 0-1) 2.19 mm at 96 and 1.77 at 192, and with `--no-register` 1.57 and 1.28, for about
 //! 2.5x the time at 192. As the default, 192 fails the field tests' 1 cm / 3 deg test (seed 13:
 //! 4.55x / 2.81x) and the Gauss-Newton test against the GT splats.
+//!
+//! From the tracker's own poses (2026-12-18, `--start` from a `sixdope track --no-field` run of
+//! the bench's box sequence, its 25 keyframes `--frames 0,8,14,...,140 --total 300`): one
+//! round 1.02 -> 1.28 mm; with `--batch 5` (rounds as in `--sync`) 1.02 -> 2.58 mm: views that
+//! were 0.3 mm off end 2-3 mm off, 1.3 mm towards their camera, the poses following a model that
+//! shrinks from round to round. No loss-weight variant tried (`--rgb 0`, `--ssim 0`, `--dist 0`)
+//! ended below the start (1.7-2.8 mm).
 
 use rand::{Rng, SeedableRng};
 use sixdope_geom::{Se3, Vec3, so3};
@@ -49,6 +63,14 @@ struct Args {
     noise: NoiseLevel,
     occluders: usize,
     field: FieldConfig,
+    frames: Vec<usize>,
+    start: Option<std::path::PathBuf>,
+    total: usize,
+    per_view: bool,
+    later: usize,
+    batch: usize,
+    model: Option<String>,
+    synth_seed: u64,
 }
 
 fn parse() -> Result<Args, String> {
@@ -62,6 +84,14 @@ fn parse() -> Result<Args, String> {
         noise: NoiseLevel::Realsense,
         occluders: 1,
         field: FieldConfig::default(),
+        frames: Vec::new(),
+        start: None,
+        total: 0,
+        per_view: false,
+        later: 0,
+        batch: 0,
+        model: None,
+        synth_seed: 1,
     };
     let mut it = std::env::args().skip(1);
     while let Some(flag) = it.next() {
@@ -84,6 +114,23 @@ fn parse() -> Result<Args, String> {
             "--depth" => a.field.loss.depth = num(value()?)?,
             "--dist" => a.field.loss.distortion = num(value()?)?,
             "--max-crop" => a.field.max_crop = num(value()?)? as usize,
+            "--frames" => {
+                a.frames = value()?
+                    .split(',')
+                    .map(|v| {
+                        v.trim()
+                            .parse::<usize>()
+                            .map_err(|e| format!("--frames {v}: {e}"))
+                    })
+                    .collect::<Result<_, _>>()?
+            }
+            "--start" => a.start = Some(value()?.into()),
+            "--total" => a.total = num(value()?)? as usize,
+            "--per-view" => a.per_view = true,
+            "--batch" => a.batch = num(value()?)? as usize,
+            "--later" => a.later = num(value()?)? as usize,
+            "--model" => a.model = Some(value()?),
+            "--synth-seed" => a.synth_seed = num(value()?)? as u64,
             "--align-crop" => a.field.align_crop = num(value()?)? as usize,
             other => return Err(format!("unknown option {other} (see the example's docs)")),
         }
@@ -135,8 +182,16 @@ fn fmt(e: &[f64; 4]) -> String {
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let a = parse()?;
     let synth = Synthesizer::new(&SynthConfig {
-        frames: a.views * a.step,
-        seed: 1,
+        frames: if a.total > 0 {
+            a.total
+        } else {
+            a.views * a.step
+        },
+        seed: a.synth_seed,
+        model: match &a.model {
+            Some(m) => m.parse()?,
+            None => "builtin:box".parse()?,
+        },
         speed_deg: 3.0,
         occluders: a.occluders,
         noise: a.noise,
@@ -148,31 +203,118 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(100 + seed);
         let mut field = ObjectField::new(a.field.clone());
         let mut gt = Vec::new();
-        for i in (0..a.views).map(|v| v * a.step) {
+        let frames: Vec<usize> = if a.frames.is_empty() {
+            (0..a.views).map(|v| v * a.step).collect()
+        } else {
+            a.frames.clone()
+        };
+        if let Some(&f) = frames.iter().find(|&&f| f >= synth.len()) {
+            return Err(format!(
+                "frame {f} is beyond the sequence's {} (--total)",
+                synth.len()
+            )
+            .into());
+        }
+        // A tracked pose of frame `i` from `--start DIR` (the synthetic writer's stems).
+        let read = |i: usize| -> Result<Se3, Box<dyn std::error::Error>> {
+            let dir = a.start.as_ref().ok_or("no --start")?;
+            Ok(*sixdope_io::pose::read_pose(&dir.join(format!("{i:06}.txt")))?.se3())
+        };
+        let off = if a.start.is_some() {
+            Some(read(frames[0])?.inverse() * *synth.frame(frames[0]).pose.se3())
+        } else {
+            None
+        };
+        let mut inputs = Vec::new();
+        let mut starts = Vec::new();
+        for &i in &frames {
             let f = synth.frame(i);
             let pose = *f.pose.se3();
             let start = if gt.is_empty() {
                 pose
+            } else if let Some(off) = off {
+                read(i)? * off
             } else {
                 perturb(&pose, a.mm * 1e-3, a.deg.to_radians(), &mut rng)
             };
             gt.push(pose);
-            field.add_keyframe(KeyframeInput {
+            starts.push(start);
+            inputs.push(KeyframeInput {
                 id: gt.len() - 1,
                 rgb: f.rgb,
                 depth: f.depth,
                 mask: f.mask,
                 camera,
                 t_cam_obj: start,
-            })?;
+            });
+        }
+        let mut later = inputs.split_off(inputs.len() - a.later.min(inputs.len() - 1));
+        if a.batch > 0 {
+            // As `sixdope track --sync`: a round after every `batch` keyframes, then a final one.
+            let t0 = std::time::Instant::now();
+            for (j, kf) in inputs.into_iter().enumerate() {
+                field.add_keyframe(kf)?;
+                if (j + 1) % a.batch == 0 && j + 1 >= 3 {
+                    field.run_round()?;
+                }
+            }
+            let report = field.run_final_round()?;
+            let v: Vec<String> = report
+                .poses
+                .iter()
+                .map(|(id, p)| {
+                    let e = |q: &Se3| (q.translation - gt[*id].translation).norm() * 1e3;
+                    format!("{}:{:.2}/{:.2}", frames[*id], e(&starts[*id]), e(p))
+                })
+                .collect();
+            println!("  {}", v.join(" "));
+            let before = errors(&starts.iter().copied().enumerate().collect::<Vec<_>>(), &gt);
+            let after = errors(&report.poses, &gt);
+            println!(
+                "batch {}: {} -> {} in {:.1} s",
+                a.batch,
+                fmt(&before),
+                fmt(&after),
+                t0.elapsed().as_secs_f64()
+            );
+            continue;
+        }
+        for kf in inputs {
+            field.add_keyframe(kf)?;
         }
         let mut line = format!("seed {seed}: ");
-        let before = errors(&field.keyframe_poses(), &gt);
+        let before = errors(&starts.iter().copied().enumerate().collect::<Vec<_>>(), &gt);
         line += &fmt(&before);
         mean[0] = std::array::from_fn(|k| mean[0][k] + before[k] / a.seeds as f64);
         for r in 0..a.rounds {
+            if r == 1 {
+                for kf in later.drain(..) {
+                    field.add_keyframe(kf)?;
+                }
+            }
             let report = field.run_round()?;
             let after = errors(&report.poses, &gt);
+            if a.per_view {
+                let v: Vec<String> = report
+                    .poses
+                    .iter()
+                    .map(|(id, p)| {
+                        let e = |q: &Se3| (q.translation - gt[*id].translation).norm() * 1e3;
+                        let r = |q: &Se3| {
+                            so3::angle_between(&q.rotation, &gt[*id].rotation).to_degrees()
+                        };
+                        format!(
+                            "{}:{:.2}/{:.2}mm,{:.1}/{:.1}d",
+                            frames[*id],
+                            e(&starts[*id]),
+                            e(p),
+                            r(&starts[*id]),
+                            r(p)
+                        )
+                    })
+                    .collect();
+                println!("  {}", v.join(" "));
+            }
             line += &format!(
                 " -> {} in {:.1} s",
                 fmt(&after),
