@@ -23,7 +23,8 @@
 //! `OUT/poses` instead of perturbed ones, aligned to the truth at the first keyframe),
 //! `--later N` (the last N keyframes join only before the second round), `--per-view` (each
 //! keyframe's error before / after, mm and deg), `--batch N` (as `sixdope track --sync`: a
-//! round after every N keyframes, then the final round; prints the errors after the final one).
+//! round after every N keyframes, then the final round; prints each keyframe's error after the
+//! final one).
 //!
 //! Measured (2026-12-18, the defaults, 4 seeds): 2.00 mm / 0.50 deg -> 2.31 mm / 0.42 deg, the
 //! camera-z error going from -0.13 to -1.08 mm (the model lies inside the surface and pulls
@@ -42,7 +43,8 @@
 //!
 //! From the tracker's own poses (2026-12-18, `--start` from a `sixdope track --no-field` run of
 //! the bench's box sequence, its 25 keyframes `--frames 0,8,14,...,140 --total 300`): one
-//! round 1.02 -> 1.28 mm; with `--batch 5` (rounds as in `--sync`) 1.02 -> 2.58 mm: views that
+//! round 1.02 -> 1.28 mm; with `--batch 5` (rounds as in `--sync`) 1.02 -> 2.58 mm (2.27-2.33 in
+//! three runs on 2026-12-19: the rounds' time budgets make it depend on the load): views that
 //! were 0.3 mm off end 2-3 mm off, 1.3 mm towards their camera, the poses following a model that
 //! shrinks from round to round. No loss-weight variant tried (`--rgb 0`, `--ssim 0`, `--dist 0`)
 //! ended below the start (1.7-2.8 mm).
@@ -172,6 +174,27 @@ fn errors(poses: &[(usize, Se3)], gt: &[Se3]) -> [f64; 4] {
     sum.map(|s| s / f64::max(n, 1.0))
 }
 
+/// Each keyframe's error before (at `starts`) and after (`poses`, `(id, T_cam_obj)`) as
+/// `frame:before/after mm,before/after deg`.
+fn per_view(poses: &[(usize, Se3)], starts: &[Se3], gt: &[Se3], frames: &[usize]) -> String {
+    let mm = |q: &Se3, g: &Se3| (q.translation - g.translation).norm() * 1e3;
+    let deg = |q: &Se3, g: &Se3| so3::angle_between(&q.rotation, &g.rotation).to_degrees();
+    let v: Vec<String> = poses
+        .iter()
+        .filter_map(|(id, p)| {
+            let (s, g, f) = (starts.get(*id)?, gt.get(*id)?, frames.get(*id)?);
+            Some(format!(
+                "{f}:{:.2}/{:.2}mm,{:.1}/{:.1}d",
+                mm(s, g),
+                mm(p, g),
+                deg(s, g),
+                deg(p, g)
+            ))
+        })
+        .collect();
+    v.join(" ")
+}
+
 fn fmt(e: &[f64; 4]) -> String {
     format!(
         "{:.2} mm / {:.2} deg (z {:+.2}, xy {:.2})",
@@ -198,7 +221,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         ..Default::default()
     })?;
     let camera = synth.camera();
-    let mut mean = vec![[0.0; 4]; a.rounds + 1];
+    // Mean errors before and after each round (in batch mode: before, after the final round).
+    let rounds = if a.batch > 0 { 1 } else { a.rounds };
+    let mut mean = vec![[0.0; 4]; rounds + 1];
     for seed in 0..a.seeds {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(100 + seed);
         let mut field = ObjectField::new(a.field.clone());
@@ -220,17 +245,18 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             let dir = a.start.as_ref().ok_or("no --start")?;
             Ok(*sixdope_io::pose::read_pose(&dir.join(format!("{i:06}.txt")))?.se3())
         };
-        let off = if a.start.is_some() {
-            Some(read(frames[0])?.inverse() * *synth.frame(frames[0]).pose.se3())
-        } else {
-            None
-        };
+        // `T_track_gt` of the object frames: the tracked poses aligned to the truth at the first
+        // keyframe, set there.
+        let mut off: Option<Se3> = None;
         let mut inputs = Vec::new();
         let mut starts = Vec::new();
         for &i in &frames {
             let f = synth.frame(i);
             let pose = *f.pose.se3();
             let start = if gt.is_empty() {
+                if a.start.is_some() {
+                    off = Some(read(i)?.inverse() * pose);
+                }
                 pose
             } else if let Some(off) = off {
                 read(i)? * off
@@ -249,6 +275,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             });
         }
         let mut later = inputs.split_off(inputs.len() - a.later.min(inputs.len() - 1));
+        let before = errors(&starts.iter().copied().enumerate().collect::<Vec<_>>(), &gt);
         if a.batch > 0 {
             // As `sixdope track --sync`: a round after every `batch` keyframes, then a final one.
             let t0 = std::time::Instant::now();
@@ -259,16 +286,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 }
             }
             let report = field.run_final_round()?;
-            let v: Vec<String> = report
-                .poses
-                .iter()
-                .map(|(id, p)| {
-                    let e = |q: &Se3| (q.translation - gt[*id].translation).norm() * 1e3;
-                    format!("{}:{:.2}/{:.2}", frames[*id], e(&starts[*id]), e(p))
-                })
-                .collect();
-            println!("  {}", v.join(" "));
-            let before = errors(&starts.iter().copied().enumerate().collect::<Vec<_>>(), &gt);
+            println!("  {}", per_view(&report.poses, &starts, &gt, &frames));
             let after = errors(&report.poses, &gt);
             println!(
                 "batch {}: {} -> {} in {:.1} s",
@@ -277,13 +295,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 fmt(&after),
                 t0.elapsed().as_secs_f64()
             );
+            mean[0] = std::array::from_fn(|k| mean[0][k] + before[k] / a.seeds as f64);
+            mean[1] = std::array::from_fn(|k| mean[1][k] + after[k] / a.seeds as f64);
             continue;
         }
         for kf in inputs {
             field.add_keyframe(kf)?;
         }
         let mut line = format!("seed {seed}: ");
-        let before = errors(&starts.iter().copied().enumerate().collect::<Vec<_>>(), &gt);
         line += &fmt(&before);
         mean[0] = std::array::from_fn(|k| mean[0][k] + before[k] / a.seeds as f64);
         for r in 0..a.rounds {
@@ -295,25 +314,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             let report = field.run_round()?;
             let after = errors(&report.poses, &gt);
             if a.per_view {
-                let v: Vec<String> = report
-                    .poses
-                    .iter()
-                    .map(|(id, p)| {
-                        let e = |q: &Se3| (q.translation - gt[*id].translation).norm() * 1e3;
-                        let r = |q: &Se3| {
-                            so3::angle_between(&q.rotation, &gt[*id].rotation).to_degrees()
-                        };
-                        format!(
-                            "{}:{:.2}/{:.2}mm,{:.1}/{:.1}d",
-                            frames[*id],
-                            e(&starts[*id]),
-                            e(p),
-                            r(&starts[*id]),
-                            r(p)
-                        )
-                    })
-                    .collect();
-                println!("  {}", v.join(" "));
+                println!("  {}", per_view(&report.poses, &starts, &gt, &frames));
             }
             line += &format!(
                 " -> {} in {:.1} s",
