@@ -10,6 +10,8 @@
 //! - [`icp`]: Kabsch/Umeyama fits and point-to-point ICP used by the Chamfer refinement;
 //! - [`tsdf`]: TSDF fusion of depth maps into an object-frame voxel volume ([`TsdfVolume`]) and
 //!   its mesh with vertex colours, the reconstruction that the Chamfer distance scores;
+//! - [`silhouette`]: measured object silhouettes at reduced resolution ([`Silhouette`]), which
+//!   carve the free space of a closed mesh where no depth saw the object;
 //! - [`marching_cubes`]: the zero level set of a scalar grid as an indexed, watertight,
 //!   outward-oriented mesh (our own 256-case tables).
 //!
@@ -36,12 +38,14 @@ pub mod chamfer;
 pub mod icp;
 pub mod marching_cubes;
 pub mod pose;
+pub mod silhouette;
 pub mod tsdf;
 pub mod visible;
 
 pub use chamfer::{ChamferOptions, ChamferReport, chamfer, chamfer_cm, chamfer_observed};
 pub use marching_cubes::{ScalarGrid, marching_cubes};
 pub use pose::{FrameError, PoseEvaluation, PoseReport, reference_frame};
+pub use silhouette::Silhouette;
 pub use tsdf::TsdfVolume;
 pub use visible::VisibleSurface;
 

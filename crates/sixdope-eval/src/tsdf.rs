@@ -26,13 +26,17 @@
 use rayon::prelude::*;
 use sixdope_geom::{Image, ObjectInCamera, PinholeCamera, TriMesh, Vec3};
 
-use crate::EvalError;
 use crate::marching_cubes::{ScalarGrid, marching_cubes};
+use crate::{EvalError, Silhouette};
 
 /// The value [`TsdfVolume::extract_closed_mesh`] gives unobserved samples: inside, but short of
 /// the truncated `-1` so that a crossing from carved free space (`+1`) to it is a surface, not
 /// one of the skipped depth-edge discontinuities.
 const UNOBSERVED_INSIDE: f32 = -0.5;
+
+/// The weight [`TsdfVolume::carve_unobserved`] gives the samples it carves: next to nothing, so
+/// that a depth map fused afterwards overrides the carving at once.
+const CARVED_WEIGHT: f32 = 1e-3;
 
 /// A TSDF voxel volume with optional colour, in the object frame (metres).
 ///
@@ -274,6 +278,74 @@ impl TsdfVolume {
         Ok(updated)
     }
 
+    /// Carves by a measured silhouette ([`Silhouette`]): every sample that no fusion observed
+    /// so far, that projects into the silhouette's image more than `margin_px` (reduced) pixels
+    /// from every object pixel (Chebyshev), and that lies in front of the depth measured at its
+    /// pixel (or the pixel has none), becomes free space (`+1`, a token weight). Only unobserved
+    /// samples change, so the fused surface stays exactly as it was: this only tells
+    /// [`Self::extract_closed_mesh`] where the object is *not* on the sides no depth saw (its
+    /// visual hull), instead of counting all of them as inside. Call it after the depth maps.
+    /// Whatever is in front of the object at a pixel (a hand, a gripper) has depth in front of
+    /// the samples behind it, which are then left alone. Returns how many samples it carved.
+    ///
+    /// Fails when the pose is not finite.
+    pub fn carve_unobserved(
+        &mut self,
+        silhouette: &Silhouette,
+        margin_px: usize,
+        t_cam_obj: &ObjectInCamera,
+    ) -> Result<usize, EvalError> {
+        let m = t_cam_obj.to_matrix();
+        if !m.iter().all(|v| v.is_finite()) {
+            return Err(EvalError::Invalid(
+                "TSDF carve: non-finite object-in-camera pose".into(),
+            ));
+        }
+        let camera = silhouette.camera();
+        let (w, h) = (camera.width, camera.height);
+        let near_object = silhouette.dilated_object(margin_px);
+        let rot = m.fixed_view::<3, 3>(0, 0).into_owned();
+        let trans: Vec3 = m.fixed_view::<3, 1>(0, 3).into_owned();
+        let [nx, ny, _] = self.dims;
+        let (origin, voxel) = (self.origin, self.voxel_m);
+        let carved = self
+            .tsdf
+            .par_chunks_mut(nx * ny)
+            .zip(self.weight.par_chunks_mut(nx * ny))
+            .enumerate()
+            .map(|(z, (tsdf, weight))| {
+                let mut n = 0;
+                for (i, (t, wt)) in tsdf.iter_mut().zip(weight.iter_mut()).enumerate() {
+                    if !t.is_nan() {
+                        continue;
+                    }
+                    let (x, y) = (i % nx, i / nx);
+                    let p =
+                        rot * (origin + voxel * Vec3::new(x as f64, y as f64, z as f64)) + trans;
+                    if p.z <= 1e-6 {
+                        continue;
+                    }
+                    let (u, v) = (
+                        (camera.fx * p.x / p.z + camera.cx).round(),
+                        (camera.fy * p.y / p.z + camera.cy).round(),
+                    );
+                    if !(u >= 0.0 && v >= 0.0 && u < w as f64 && v < h as f64) {
+                        continue;
+                    }
+                    let px = u as usize + w * v as usize;
+                    if near_object[px] || silhouette.depth_m(px).is_some_and(|d| d <= p.z) {
+                        continue;
+                    }
+                    *t = 1.0;
+                    *wt = CARVED_WEIGHT;
+                    n += 1;
+                }
+                n
+            })
+            .sum();
+        Ok(carved)
+    }
+
     /// The zero level set as an indexed, outward-oriented mesh in the object frame (metres), with
     /// vertex colours when colour was fused (black where neither sample of a vertex's grid edge
     /// got colour); empty when nothing was observed. Write it with `sixdope_io::mesh::write_ply`.
@@ -304,7 +376,9 @@ impl TsdfVolume {
     /// comes out as before; where no view measured surface, the mesh closes along the boundary
     /// of the carved free space (the visual hull of the views), so a part of the object no
     /// view faced is bridged instead of left open. Fill at least the views' silhouettes for
-    /// this to be tight (carving outside masks, [`Self::with_mask_carving`]).
+    /// this to be tight (carving outside masks, [`Self::with_mask_carving`]). Free space that
+    /// the outside cannot reach (a bubble inside the object, carved by a ray through a gap of
+    /// the fused surface) counts as inside too, so the mesh has no closed shells within it.
     pub fn extract_closed_mesh(&self) -> TriMesh {
         let [nx, ny, nz] = self.dims;
         let values: Vec<f32> = self
@@ -324,10 +398,65 @@ impl TsdfVolume {
                 }
             })
             .collect();
+        let values = fill_enclosed(values, self.dims);
         // Closed, every sign change is a surface: a truncated `-1` next to carved `+1` is the
         // object's boundary where a view's depth ended and another's silhouette began.
         self.polygonise(&values, None)
     }
+}
+
+/// `values` (on a grid of `dims`, x fastest) with every pocket of free space (`> 0`) that is
+/// not connected to the grid's outer faces through free space (6-neighbours) set to
+/// [`UNOBSERVED_INSIDE`]: a bubble inside the object is a view's mistake (a ray through a gap in
+/// the rendered surface), not a cavity anything could have seen from outside. Without this,
+/// each bubble becomes a small closed surface inside the mesh: on mustard0 (`--watertight`)
+/// filling them took the Chamfer accuracy from 0.509 to 0.486 cm and the Chamfer distance after
+/// ICP from 0.318 to 0.303 cm (one run each).
+fn fill_enclosed(mut values: Vec<f32>, dims: [usize; 3]) -> Vec<f32> {
+    let [nx, ny, nz] = dims;
+    let mut outside = vec![false; values.len()];
+    let mut stack: Vec<usize> = Vec::new();
+    for (i, v) in values.iter().enumerate() {
+        let (x, y, z) = (i % nx, (i / nx) % ny, i / (nx * ny));
+        let outer = x == 0 || y == 0 || z == 0 || x + 1 == nx || y + 1 == ny || z + 1 == nz;
+        if outer && *v > 0.0 {
+            outside[i] = true;
+            stack.push(i);
+        }
+    }
+    while let Some(i) = stack.pop() {
+        let (x, y, z) = (i % nx, (i / nx) % ny, i / (nx * ny));
+        let mut visit = |j: usize| {
+            if !outside[j] && values[j] > 0.0 {
+                outside[j] = true;
+                stack.push(j);
+            }
+        };
+        if x > 0 {
+            visit(i - 1);
+        }
+        if x + 1 < nx {
+            visit(i + 1);
+        }
+        if y > 0 {
+            visit(i - nx);
+        }
+        if y + 1 < ny {
+            visit(i + nx);
+        }
+        if z > 0 {
+            visit(i - nx * ny);
+        }
+        if z + 1 < nz {
+            visit(i + nx * ny);
+        }
+    }
+    for (v, o) in values.iter_mut().zip(&outside) {
+        if *v > 0.0 && !o {
+            *v = UNOBSERVED_INSIDE;
+        }
+    }
+    values
 }
 
 /// The depth map with `NaN` wherever a pixel does not measure the surface (no valid depth, or
@@ -817,6 +946,119 @@ mod tests {
             .filter(|p| p.z > 0.01)
             .all(|p| closed.vertices.iter().any(|q| (p - q).norm() < 1e-9));
         assert!(measured_same);
+    }
+
+    #[test]
+    fn measured_silhouettes_close_the_unseen_side_and_spare_what_is_hidden() {
+        // A sphere whose depth only the upper views measured; the lower views give only their
+        // masks, as `Silhouette`s at half resolution.
+        let r = 0.05;
+        let cam = camera();
+        let hit = sphere_hit(r);
+        let mut vol =
+            TsdfVolume::new(Vec3::repeat(-0.07), Vec3::repeat(0.07), 0.0025, 0.01).unwrap();
+        let mut lower = Vec::new();
+        for eye in icosahedron_views(0.3) {
+            let t = look_at(eye);
+            let (depth, rgb) = render(&cam, &t, &hit);
+            let mask = depth.map(|&d| d > 0.0);
+            if eye.z > 0.0 {
+                vol.integrate(&depth, Some(&rgb), Some(&mask), &cam, &t)
+                    .unwrap();
+            } else {
+                let none = Image::filled(cam.width, cam.height, 0.0f32);
+                lower.push((Silhouette::from_frame(&mask, &none, &cam, 2).unwrap(), t));
+            }
+        }
+        let before = vol.clone();
+        // Something in front of the object everywhere outside its mask (a wall 0.1 m from the
+        // camera): nothing behind it may be carved.
+        let (s0, t0) = &lower[0];
+        let wall = Image::filled(cam.width, cam.height, 0.1f32);
+        let (depth0, _) = render(&cam, t0, &hit);
+        let hidden = Silhouette::from_frame(&depth0.map(|&d| d > 0.0), &wall, &cam, 2).unwrap();
+        assert_eq!(vol.carve_unobserved(&hidden, 1, t0).unwrap(), 0);
+        assert!(s0.object_pixels() > 0);
+        let mut carved = 0;
+        for (s, t) in &lower {
+            carved += vol.carve_unobserved(s, 1, t).unwrap();
+        }
+        assert!(carved > 1000, "{carved}");
+        // Observed samples are untouched.
+        let [nx, ny, nz] = vol.dims();
+        for k in 0..nz {
+            for j in 0..ny {
+                for i in 0..nx {
+                    if let Some(b) = before.sample(i, j, k) {
+                        assert_eq!(vol.sample(i, j, k), Some(b));
+                    }
+                }
+            }
+        }
+        let gt = TriMesh::uv_sphere(r, 96, 192);
+        let id = ObjectInCamera::identity();
+        let cd_without = chamfer_cm(
+            &gt,
+            &before.extract_closed_mesh(),
+            &id,
+            &id,
+            false,
+            30_000,
+            3,
+        )
+        .unwrap();
+        let closed = vol.extract_closed_mesh();
+        assert_eq!(edge_report(&closed), (0, 0, 0), "closed");
+        let cd_with = chamfer_cm(&gt, &closed, &id, &id, false, 30_000, 3).unwrap();
+        let worst = closed
+            .vertices
+            .iter()
+            .map(|p| (p.norm() - r).abs())
+            .fold(0.0, f64::max);
+        eprintln!(
+            "closed mesh, upper half measured: CD {cd_without:.3} cm without the lower \
+             silhouettes, {cd_with:.3} cm carved by them ({carved} samples), worst |r - 5 cm| \
+             {:.2} mm",
+            worst * 1e3
+        );
+        assert!(cd_with < 0.5 * cd_without, "{cd_with} vs {cd_without}");
+        // The closure lies on the silhouettes' hull: within about a voxel and a half (2.5 mm) of
+        // the sphere (3.7 mm when written).
+        assert!(worst < 0.006, "{worst}");
+    }
+
+    #[test]
+    fn enclosed_free_space_is_filled_and_open_free_space_kept() {
+        // 11^3 grid: free space outside a cube shell of truncated -1 (|c| = 3 from the centre),
+        // a free bubble inside it (|c| <= 1) and, in a second copy, a channel that joins the
+        // bubble to the outside through the shell along +x.
+        let n = 11;
+        let grid = |channel: bool| -> Vec<f32> {
+            (0..n * n * n)
+                .map(|i| {
+                    let c = [i % n, (i / n) % n, i / (n * n)].map(|v| v as i64 - 5);
+                    let cheb = c.iter().map(|v| v.abs()).max().unwrap_or(0);
+                    let in_channel = channel && c[1] == 0 && c[2] == 0 && c[0] > 0;
+                    if cheb >= 4 || cheb <= 1 || in_channel {
+                        1.0
+                    } else {
+                        -1.0
+                    }
+                })
+                .collect()
+        };
+        let centre = 5 + n * 5 + n * n * 5;
+        let filled = fill_enclosed(grid(false), [n; 3]);
+        assert_eq!(filled[centre], UNOBSERVED_INSIDE, "the bubble is inside");
+        assert_eq!(filled[0], 1.0, "the outside stays free");
+        let changed = filled.iter().filter(|v| **v == UNOBSERVED_INSIDE).count();
+        assert_eq!(changed, 27, "exactly the 3x3x3 bubble");
+        let open = fill_enclosed(grid(true), [n; 3]);
+        assert_eq!(
+            open,
+            grid(true),
+            "a bubble reached from outside is a cavity, kept"
+        );
     }
 
     #[test]

@@ -237,14 +237,16 @@ fn the_object_field_writes_splats_and_a_mesh_and_no_field_writes_neither() {
     let seq = tmp.path().join("seq");
     synth(&seq, 24);
     let out = tmp.path().join("field");
-    // 24 frames see part of the box: --watertight must close the rest.
-    let r = track(&seq, &out, &["--save-every-round", "--watertight"]);
+    // 24 frames see part of the box: the mesh must close the rest (the default).
+    let r = track(&seq, &out, &["--save-every-round"]);
     assert!(r.ok, "{}\n{}", r.stdout, r.stderr);
     let f = &r.summary["field"];
     assert!(f["rounds"].as_u64().unwrap() >= 1, "{f}");
     let splats = f["splats"].as_u64().unwrap();
     assert!(splats > 0, "{f}");
     assert!(f["mesh_vertices"].as_u64().unwrap() > 0, "{f}");
+    // The tracked frames' masks carved the free space of the closure.
+    assert!(f["mesh_silhouettes"].as_u64().unwrap() >= 1, "{f}");
     // The sequence has ground truth: the keyframe poses are scored as tracked and as refined.
     let k = &f["keyframe_add"];
     assert!(k["keyframes"].as_u64().unwrap() >= 1, "{k}");

@@ -536,7 +536,10 @@ impl ObjectField {
     /// viewpoints of [`Self::virtual_depths`] that lie *beyond* `max_angle` of every keyframe's
     /// viewing direction: the sides no keyframe faced. Their depth would be the splats' back
     /// sides, but their outline still bounds the object, so a fusion may carve free space
-    /// outside it and close the surface there (the visual hull of the field).
+    /// outside it and close the surface there (the visual hull of the field). The outline is
+    /// only as complete as the field, though: where the splats end (a side no keyframe saw),
+    /// so does it, and such a closure cuts that side off (on mustard0 it cut 2 cm off the
+    /// unseen back). `sixdope track` closes its mesh along the measured masks instead.
     pub fn virtual_silhouettes(
         &self,
         level: usize,

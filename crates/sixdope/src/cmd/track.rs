@@ -240,11 +240,12 @@ pub struct FieldArgs {
     /// (default 0.5): lower leaves more CPU to the tracker, 1 runs rounds back to back.
     #[arg(long, value_name = "SHARE", value_parser = parse_duty)]
     pub field_duty: Option<f64>,
-    /// Close `OUT/mesh.ply`: where no keyframe faced the object (its back, its underside) the
-    /// mesh is bridged along the field's visual hull instead of left open (a closed but there
-    /// only approximate surface, uncoloured; for printing or physics).
+    /// Leave `OUT/mesh.ply` open where no depth saw the object (its back, its underside)
+    /// instead of closing it there along the visual hull of the tracked frames' masks (the
+    /// default: a closed, watertight mesh, uncoloured where it was bridged). The open mesh is
+    /// only the surface the field rendered.
     #[arg(long)]
-    pub watertight: bool,
+    pub open_mesh: bool,
 }
 
 /// `--field-duty`: a number in (0, 1].
@@ -275,7 +276,7 @@ impl FieldArgs {
                 ..WorkerConfig::default()
             },
             save_every_round: self.save_every_round,
-            watertight: self.watertight,
+            closed_mesh: !self.open_mesh,
         })
     }
 }
@@ -290,8 +291,9 @@ pub struct FieldOptions {
     pub worker: WorkerConfig,
     /// Write `OUT/rounds/gaussians_<k>.ply` after every round.
     pub save_every_round: bool,
-    /// Close the mesh along the field's visual hull where no keyframe saw the surface.
-    pub watertight: bool,
+    /// Close the mesh where no depth saw the surface, along the visual hull of the tracked
+    /// frames' masks (`--open-mesh` turns it off).
+    pub closed_mesh: bool,
 }
 
 /// What the object field did, as written to `summary.json` (absent with `--no-field`).
@@ -327,6 +329,9 @@ pub struct FieldSummary {
     pub mesh_s: f64,
     /// Vertices of `mesh.ply` (0 when none was written).
     pub mesh_vertices: usize,
+    /// Measured silhouettes (tracked frames from distinct viewpoints) that carved the free
+    /// space of the closed mesh.
+    pub mesh_silhouettes: usize,
     /// Warnings of the field (it never fails the run).
     pub warnings: Vec<String>,
     /// With ground truth: the keyframe poses as tracked against the same keyframes' poses
@@ -1141,6 +1146,9 @@ pub fn track_sequence_with_masks(
                         if let Some(fr) = field.as_mut() {
                             if r.keyframe {
                                 fr.send_keyframe(&tracker, index, &f, mask, &r.pose);
+                            }
+                            if r.status == TrackStatus::Ok {
+                                fr.note_silhouette(&f, mask, &r.pose);
                             }
                             if let Some(model) = fr.update(&mut tracker, &bar) {
                                 rerun.round(index, &model, &f.camera, &r.pose, &bar);

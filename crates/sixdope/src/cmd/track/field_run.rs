@@ -22,7 +22,22 @@ pub(super) struct FieldRun {
     since_round: usize,
     /// File stem of each keyframe sent, by id.
     stems: std::collections::BTreeMap<usize, String>,
+    /// Measured silhouettes of tracked frames from distinct viewpoints, with the direction from
+    /// the object towards the camera (object frame) and the pose: they carve the free space
+    /// of the closed mesh ([`fuse_mesh`]).
+    silhouettes: Vec<(Vec3, sixdope_eval::Silhouette, ObjectInCamera)>,
 }
+
+/// Resolution reduction of the kept silhouettes (half: a quarter of the pixels).
+const SILHOUETTE_FACTOR: usize = 2;
+/// At most this many silhouettes are kept (about 230 KB each for 640x480 frames).
+const MAX_SILHOUETTES: usize = 64;
+/// A frame's silhouette is kept when its viewing direction differs from every kept one's by at
+/// least this much (radians): nearby views carve almost the same free space.
+const SILHOUETTE_MIN_ANGLE: f64 = 3.0 * std::f64::consts::PI / 180.0;
+/// Margin of the carving around the object pixels, in reduced pixels: masks and poses err by a
+/// pixel or two at the outline.
+const CARVE_MARGIN_PX: usize = 1;
 
 impl FieldRun {
     pub(super) fn new(opts: FieldOptions, out: &Path, start: Instant) -> Self {
@@ -35,6 +50,7 @@ impl FieldRun {
             summary: FieldSummary::default(),
             since_round: 0,
             stems: Default::default(),
+            silhouettes: Vec::new(),
         }
     }
 
@@ -95,6 +111,40 @@ impl FieldRun {
                 let t_cam_obj = k.pose.inverse();
                 let _ = worker.set_keyframe_pose(k.id, t_cam_obj);
             }
+        }
+    }
+
+    /// Keeps the measured silhouette of a well-tracked frame (`mask` observed or propagated,
+    /// `pose` its tracked `T_cam_obj`) for the closed mesh, when its viewpoint is new enough.
+    pub(super) fn note_silhouette(
+        &mut self,
+        f: &sixdope_io::sequence::Frame,
+        mask: Option<&sixdope_geom::Image<bool>>,
+        pose: &ObjectInCamera,
+    ) {
+        if !self.opts.closed_mesh || self.silhouettes.len() >= MAX_SILHOUETTES {
+            return;
+        }
+        let Some(mask) = mask else { return };
+        let cam = pose.inverse().translation();
+        let n = cam.norm();
+        if !(n.is_finite() && n > 0.0) {
+            return;
+        }
+        let dir = cam / n;
+        let cos_min = SILHOUETTE_MIN_ANGLE.cos();
+        if self
+            .silhouettes
+            .iter()
+            .any(|(d, _, _)| d.dot(&dir) > cos_min)
+        {
+            return;
+        }
+        if let Ok(s) =
+            sixdope_eval::Silhouette::from_frame(mask, &f.depth, &f.camera, SILHOUETTE_FACTOR)
+            && s.object_pixels() > 0
+        {
+            self.silhouettes.push((dir, s, *pose));
         }
     }
 
@@ -248,7 +298,12 @@ impl FieldRun {
             self.warn(&bar, format!("{e}"));
         }
         let t_mesh = Instant::now();
-        let fused = fuse_mesh(&field, self.opts.watertight);
+        let fused = fuse_mesh(&field, self.opts.closed_mesh, &self.silhouettes);
+        self.summary.mesh_silhouettes = if self.opts.closed_mesh {
+            self.silhouettes.len()
+        } else {
+            0
+        };
         self.summary.mesh_s = t_mesh.elapsed().as_secs_f64();
         match fused {
             Ok(mesh) if !mesh.vertices.is_empty() => {
@@ -273,11 +328,17 @@ impl FieldRun {
 const TRUNCATION_VOXELS: f64 = 5.0;
 
 /// TSDF fusion of the field's rendered depth at every keyframe viewpoint (object frame), then
-/// marching cubes: the mesh of `OUT/mesh.ply`, with vertex colours from the keyframes' RGB;
-/// closed along the field's visual hull with `watertight`.
+/// marching cubes: the mesh of `OUT/mesh.ply`, with vertex colours from the keyframes' RGB.
+/// `closed`: where no depth saw the object, the `silhouettes` (measured masks at tracked poses)
+/// carve the free space and the mesh closes along their visual hull; free pockets inside the
+/// object are filled ([`sixdope_eval::TsdfVolume::extract_closed_mesh`]). On mustard0 (60 % of
+/// the surface observed) that took the Chamfer distance from 0.506 to 0.418 cm (after ICP 0.367
+/// to 0.301); closing along the *field's* outline instead, as before, gave 0.548 cm, since the
+/// field ends where its splats end and its outline cut the unseen back off.
 fn fuse_mesh(
     field: &sixdope_track::field::ObjectField,
-    watertight: bool,
+    closed: bool,
+    silhouettes: &[(Vec3, sixdope_eval::Silhouette, ObjectInCamera)],
 ) -> anyhow::Result<sixdope_geom::TriMesh> {
     let (centre, radius) = field.bounds();
     anyhow::ensure!(
@@ -296,11 +357,6 @@ fn fuse_mesh(
     // of a keyframe's direction), which fill the gaps between keyframes.
     let mut views = field.keyframe_depths()?;
     views.extend(field.virtual_depths(0, 45f64.to_radians(), 0.7 * voxel)?);
-    if watertight {
-        // The outline of the field from the sides no keyframe faced (icosahedron level 1, 92
-        // directions) carves the free space there, so the closure hugs the field.
-        views.extend(field.virtual_silhouettes(1, 45f64.to_radians(), 0.7 * voxel)?);
-    }
     for kf in views {
         // Only rays with (almost) no splat carve free space; those with some opacity but no
         // surface depth measure nothing (carving them would cut holes through a thin field).
@@ -315,7 +371,14 @@ fn fuse_mesh(
             &ObjectInCamera::from_se3(kf.t_cam_obj),
         )?;
     }
-    Ok(if watertight {
+    if closed {
+        // Where no depth saw the object, the measured masks bound it: the closure follows
+        // their visual hull (the field's own outline would end where its splats end).
+        for (_, s, pose) in silhouettes {
+            vol.carve_unobserved(s, CARVE_MARGIN_PX, pose)?;
+        }
+    }
+    Ok(if closed {
         vol.extract_closed_mesh()
     } else {
         vol.extract_mesh()
