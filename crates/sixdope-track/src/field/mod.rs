@@ -191,8 +191,24 @@ pub struct FieldConfig {
     pub densify_until: f64,
     /// Mean positional gradient (loss per pixel of the crop) above which splats are densified.
     pub densify_grad: f64,
-    /// Opacity-percentile pruning (6DOPE-GS): threshold tau of the 95th percentile.
+    /// Opacity-percentile pruning (6DOPE-GS): threshold tau of the 95th percentile. The
+    /// field's most opaque surfels saturate (the final 95th percentile on mustard0 is 0.9998),
+    /// so a tau below about 0.99 never triggers the pruning at all (0.3, 0.45, 0.6, 0.8 and
+    /// 0.99 gave the same field); at 0.999 it prunes while the top is still forming. mustard0,
+    /// one run each (`sixdope track ... --eval`, then `sixdope eval --gt-mesh`), pruning at
+    /// every density step: Chamfer distance 0.416 cm at 0.6, 0.397 at 0.999, 0.396 at 0.9999
+    /// (after ICP 0.303, 0.291, 0.282), ADD 91.83 / 91.79 / 91.79; the asynchronous synthetic
+    /// bench was unchanged (CD 0.114 / 0.115, ADD 95.59 / 95.55), but the synchronous one, with
+    /// its many rounds, lost on the cracker box (ADD 94.29 -> 93.34, CD 0.245 -> 0.302): see
+    /// [`Self::prune_every`].
     pub prune_tau: f64,
+    /// Steps between two opacity-percentile prunings (a multiple of
+    /// [`Self::density_every`]; 0: never). At 200 (every second density step, once per
+    /// 300-step round) the synchronous synthetic cracker box keeps its accuracy (ADD 94.51, CD
+    /// 0.220 cm, against 94.29 / 0.245 with tau 0.6 and 93.34 / 0.302 pruning every 100
+    /// steps) and mustard0 its gain (CD 0.395 cm, ADD 91.84; one run each, `sixdope bench
+    /// bench/synthetic.toml --sync --only cracker`).
+    pub prune_every: usize,
     /// Fraction pruned per pruning step (5 %).
     pub prune_fraction: f64,
     /// `--vanilla-pruning`: prune by an absolute opacity threshold instead of the percentile.
@@ -257,8 +273,9 @@ impl Default for FieldConfig {
             density_every: 100,
             densify_until: 0.7,
             densify_grad: 2e-4,
-            prune_tau: 0.6,
+            prune_tau: 0.999,
             prune_fraction: 0.05,
+            prune_every: 200,
             vanilla_pruning: false,
             vanilla_threshold: 0.05,
             max_scale_fraction: 0.1,

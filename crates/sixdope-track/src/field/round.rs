@@ -475,8 +475,11 @@ pub(crate) fn run_round(
                 )?;
                 adam.remap(&o);
             }
-            let o = prune(&mut model, &cfg)?;
-            adam.remap(&o);
+            // Vanilla pruning (the ablation) runs at every density step, as 3DGS's does.
+            if cfg.vanilla_pruning || (cfg.prune_every > 0 && (it + 1) % cfg.prune_every == 0) {
+                let o = prune(&mut model, &cfg)?;
+                adam.remap(&o);
+            }
             let o = density::cap_count(&mut model, cfg.max_splats);
             adam.remap(&o);
             stats = GradStats::new(model.len());

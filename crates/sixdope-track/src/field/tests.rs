@@ -517,9 +517,13 @@ fn opacity_percentile_pruning_as_specified() {
         m
     };
     let cfg = FieldConfig::default();
+    assert!(
+        cfg.prune_tau < 0.9995,
+        "the opaque splats below are above tau"
+    );
     // 97 faint + 3 opaque: p95 is faint, so each step removes the faintest 5 %.
     let mut opac: Vec<f64> = (0..97).map(|i| 0.1 + 0.004 * i as f64).collect();
-    opac.extend([0.95, 0.96, 0.97]);
+    opac.extend([0.9995, 0.9996, 0.9997]);
     let mut m = mk(&opac);
     let mut sizes = vec![m.len()];
     for _ in 0..100 {
@@ -537,7 +541,7 @@ fn opacity_percentile_pruning_as_specified() {
     );
     let n = m.len();
     assert!(3.0 / n as f64 > 0.05 && n < 70, "{sizes:?}");
-    for o in [0.95, 0.96, 0.97] {
+    for o in [0.9995, 0.9996, 0.9997] {
         assert!((0..m.len()).any(|i| (m.opacity(i) - o).abs() < 1e-9));
     }
     // Survivors are the most opaque ones: the faint ones left are the top of the faint range.
@@ -549,7 +553,7 @@ fn opacity_percentile_pruning_as_specified() {
         "{min_left} {expected_min}"
     );
     // Already above tau: nothing is pruned.
-    let mut m2 = mk(&[0.1, 0.2, 0.9, 0.9, 0.9]);
+    let mut m2 = mk(&[0.1, 0.2, 0.9995, 0.9995, 0.9995]);
     round::prune(&mut m2, &cfg).unwrap();
     assert_eq!(m2.len(), 5);
     // Vanilla pruning: absolute threshold, all at once.
