@@ -376,7 +376,8 @@ impl TsdfVolume {
     /// comes out as before; where no view measured surface, the mesh closes along the boundary
     /// of the carved free space (the visual hull of the views), so a part of the object no
     /// view faced is bridged instead of left open. Fill at least the views' silhouettes for
-    /// this to be tight (carving outside masks, [`Self::with_mask_carving`]). Free space that
+    /// this to be tight (carving outside masks, [`Self::with_mask_carving`], or by measured
+    /// silhouettes where no depth saw the object, [`Self::carve_unobserved`]). Free space that
     /// the outside cannot reach (a bubble inside the object, carved by a ray through a gap of
     /// the fused surface) counts as inside too, so the mesh has no closed shells within it.
     pub fn extract_closed_mesh(&self) -> TriMesh {
