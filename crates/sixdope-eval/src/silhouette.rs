@@ -105,11 +105,6 @@ impl Silhouette {
         self.object.iter().filter(|o| **o).count()
     }
 
-    /// Heap bytes held (for memory bounds).
-    pub fn memory_bytes(&self) -> usize {
-        self.object.len() + 2 * self.depth_mm.len()
-    }
-
     /// The object pixels dilated by `margin` reduced pixels (Chebyshev distance), row-major.
     pub(crate) fn dilated_object(&self, margin: usize) -> Vec<bool> {
         let (w, h) = (self.camera.width, self.camera.height);

@@ -228,12 +228,7 @@ impl TsdfVolume {
         if let Some(m) = mask {
             check("mask", m.size())?;
         }
-        let m = t_cam_obj.to_matrix();
-        if !m.iter().all(|v| v.is_finite()) {
-            return Err(EvalError::Invalid(
-                "TSDF integrate: non-finite object-in-camera pose".into(),
-            ));
-        }
+        let (rot, trans) = pose_parts(t_cam_obj, "TSDF integrate")?;
         if rgb.is_some() && self.color.is_empty() {
             let n = self.tsdf.len();
             self.color = vec![[f32::NAN; 3]; n];
@@ -246,8 +241,8 @@ impl TsdfVolume {
             camera,
             incidence: incidence_weights(depth, mask, camera, self.truncation_m),
             surface: surface_depth(depth, mask),
-            rot: m.fixed_view::<3, 3>(0, 0).into_owned(),
-            trans: m.fixed_view::<3, 1>(0, 3).into_owned(),
+            rot,
+            trans,
             trunc: self.truncation_m,
             carve_outside_mask: self.carve_outside_mask,
         };
@@ -295,17 +290,10 @@ impl TsdfVolume {
         margin_px: usize,
         t_cam_obj: &ObjectInCamera,
     ) -> Result<usize, EvalError> {
-        let m = t_cam_obj.to_matrix();
-        if !m.iter().all(|v| v.is_finite()) {
-            return Err(EvalError::Invalid(
-                "TSDF carve: non-finite object-in-camera pose".into(),
-            ));
-        }
+        let (rot, trans) = pose_parts(t_cam_obj, "TSDF carve")?;
         let camera = silhouette.camera();
-        let (w, h) = (camera.width, camera.height);
+        let w = camera.width;
         let near_object = silhouette.dilated_object(margin_px);
-        let rot = m.fixed_view::<3, 3>(0, 0).into_owned();
-        let trans: Vec3 = m.fixed_view::<3, 1>(0, 3).into_owned();
         let [nx, ny, _] = self.dims;
         let (origin, voxel) = (self.origin, self.voxel_m);
         let carved = self
@@ -325,14 +313,14 @@ impl TsdfVolume {
                     if p.z <= 1e-6 {
                         continue;
                     }
-                    let (u, v) = (
-                        (camera.fx * p.x / p.z + camera.cx).round(),
-                        (camera.fy * p.y / p.z + camera.cy).round(),
-                    );
-                    if !(u >= 0.0 && v >= 0.0 && u < w as f64 && v < h as f64) {
+                    let Some((xn, yn)) = nearest_pixel(
+                        camera,
+                        camera.fx * p.x / p.z + camera.cx,
+                        camera.fy * p.y / p.z + camera.cy,
+                    ) else {
                         continue;
-                    }
-                    let px = u as usize + w * v as usize;
+                    };
+                    let px = xn + w * yn;
                     if near_object[px] || silhouette.depth_m(px).is_some_and(|d| d <= p.z) {
                         continue;
                     }
@@ -381,15 +369,12 @@ impl TsdfVolume {
     /// the outside cannot reach (a bubble inside the object, carved by a ray through a gap of
     /// the fused surface) counts as inside too, so the mesh has no closed shells within it.
     pub fn extract_closed_mesh(&self) -> TriMesh {
-        let [nx, ny, nz] = self.dims;
         let values: Vec<f32> = self
             .tsdf
             .par_iter()
             .enumerate()
             .map(|(i, &v)| {
-                let (x, y, z) = (i % nx, (i / nx) % ny, i / (nx * ny));
-                let outer = x == 0 || y == 0 || z == 0 || x + 1 == nx || y + 1 == ny || z + 1 == nz;
-                if outer {
+                if on_outer_face(i, self.dims) {
                     // Also where observed inside: the surface closes at the grid's faces.
                     1.0
                 } else if v.is_nan() {
@@ -406,6 +391,38 @@ impl TsdfVolume {
     }
 }
 
+/// Rotation and translation of `T_cam_obj`; `what` names the caller in the error for a pose
+/// that is not finite.
+fn pose_parts(
+    t_cam_obj: &ObjectInCamera,
+    what: &str,
+) -> Result<(sixdope_geom::Mat3, Vec3), EvalError> {
+    let m = t_cam_obj.to_matrix();
+    if !m.iter().all(|v| v.is_finite()) {
+        return Err(EvalError::Invalid(format!(
+            "{what}: non-finite object-in-camera pose"
+        )));
+    }
+    Ok((
+        m.fixed_view::<3, 3>(0, 0).into_owned(),
+        m.fixed_view::<3, 1>(0, 3).into_owned(),
+    ))
+}
+
+/// The pixel of `camera`'s image nearest to continuous coordinates `(u, v)`, when inside it.
+fn nearest_pixel(camera: &PinholeCamera, u: f64, v: f64) -> Option<(usize, usize)> {
+    let (w, h) = (camera.width as f64, camera.height as f64);
+    let (xr, yr) = (u.round(), v.round());
+    (xr >= 0.0 && yr >= 0.0 && xr < w && yr < h).then_some((xr as usize, yr as usize))
+}
+
+/// Whether sample `i` (x fastest) of a grid of `dims` lies on one of its six outer faces.
+fn on_outer_face(i: usize, dims: [usize; 3]) -> bool {
+    let [nx, ny, nz] = dims;
+    let (x, y, z) = (i % nx, (i / nx) % ny, i / (nx * ny));
+    x == 0 || y == 0 || z == 0 || x + 1 == nx || y + 1 == ny || z + 1 == nz
+}
+
 /// `values` (on a grid of `dims`, x fastest) with every pocket of free space (`> 0`) that is
 /// not connected to the grid's outer faces through free space (6-neighbours) set to
 /// [`UNOBSERVED_INSIDE`]: a bubble inside the object is a view's mistake (a ray through a gap in
@@ -418,9 +435,7 @@ fn fill_enclosed(mut values: Vec<f32>, dims: [usize; 3]) -> Vec<f32> {
     let mut outside = vec![false; values.len()];
     let mut stack: Vec<usize> = Vec::new();
     for (i, v) in values.iter().enumerate() {
-        let (x, y, z) = (i % nx, (i / nx) % ny, i / (nx * ny));
-        let outer = x == 0 || y == 0 || z == 0 || x + 1 == nx || y + 1 == ny || z + 1 == nz;
-        if outer && *v > 0.0 {
+        if *v > 0.0 && on_outer_face(i, dims) {
             outside[i] = true;
             stack.push(i);
         }
@@ -560,13 +575,6 @@ impl FrameView<'_> {
         (!d.is_nan()).then_some(d as f64)
     }
 
-    /// The pixel nearest to continuous coordinates `(u, v)`, when inside the image.
-    fn pixel(&self, u: f64, v: f64) -> Option<(usize, usize)> {
-        let (w, h) = (self.camera.width as f64, self.camera.height as f64);
-        let (xr, yr) = (u.round(), v.round());
-        (xr >= 0.0 && yr >= 0.0 && xr < w && yr < h).then_some((xr as usize, yr as usize))
-    }
-
     /// Depth at continuous pixel `(u, v)`: bilinear over the four neighbours when they are all
     /// usable and within a quarter truncation of each other, else `dn`, the nearest pixel's.
     fn depth_at(&self, u: f64, v: f64, dn: f64) -> f64 {
@@ -622,7 +630,7 @@ impl FrameView<'_> {
                 }
                 let (rx, ry) = (p.x / p.z, p.y / p.z);
                 let (u, v) = (cam.fx * rx + cam.cx, cam.fy * ry + cam.cy);
-                let Some((xn, yn)) = self.pixel(u, v) else {
+                let Some((xn, yn)) = nearest_pixel(cam, u, v) else {
                     continue;
                 };
                 let ray_len = (1.0 + rx * rx + ry * ry).sqrt();

@@ -299,11 +299,8 @@ impl FieldRun {
         }
         let t_mesh = Instant::now();
         let fused = fuse_mesh(&field, self.opts.closed_mesh, &self.silhouettes);
-        self.summary.mesh_silhouettes = if self.opts.closed_mesh {
-            self.silhouettes.len()
-        } else {
-            0
-        };
+        // Empty unless the mesh is closed (`note_silhouette` keeps none otherwise).
+        self.summary.mesh_silhouettes = self.silhouettes.len();
         self.summary.mesh_s = t_mesh.elapsed().as_secs_f64();
         match fused {
             Ok(mesh) if !mesh.vertices.is_empty() => {
