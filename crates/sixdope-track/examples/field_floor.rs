@@ -24,7 +24,11 @@
 //! `--later N` (the last N keyframes join only before the second round), `--per-view` (each
 //! keyframe's error before / after, mm and deg), `--batch N` (as `sixdope track --sync`: a
 //! round after every N keyframes, then the final round; prints each keyframe's error after the
-//! final one).
+//! final one), `--sigma-color F` (`align.sigma_color`, 0: the Gauss-Newton alignment without
+//! colour), `--freeze` (no pose moves at all: no pose learning rates, registration, alignment
+//! or refinement; what the splats alone make of the start poses), `--bias` (after the last
+//! round, the model's signed depth offset at the true poses against the noise-free depth:
+//! medians of `depth / alpha` and of the median depth, positive behind the surface).
 //!
 //! Measured (2026-12-18, the defaults, 4 seeds): 2.00 mm / 0.50 deg -> 2.31 mm / 0.42 deg, the
 //! camera-z error going from -0.13 to -1.08 mm (the model lies inside the surface and pulls
@@ -48,6 +52,25 @@
 //! were 0.3 mm off end 2-3 mm off, 1.3 mm towards their camera, the poses following a model that
 //! shrinks from round to round. No loss-weight variant tried (`--rgb 0`, `--ssim 0`, `--dist 0`)
 //! ended below the start (1.7-2.8 mm).
+//!
+//! Where the drift towards the cameras comes from (2026-12-19, the same 39 keyframes from
+//! exact poses: `--mm 0 --deg 0 --frames 0,8,...,298 --total 300 --batch 5 --seeds 1 --bias`):
+//! the rounds end 2.60 mm / 0.45 deg from the truth, camera-z -1.67 mm, with the model at the
+//! true poses 0.89 mm (`depth / alpha`) / 0.53 mm (median depth) behind the surface. It is not
+//! the sensor (`--noise none`: 2.69 mm, z -2.12) and not the splats alone (`--freeze`: 0.40 /
+//! 0.06 mm behind). It is the photometric loss: `--rgb 0` 2.10 mm, z -0.53, model 0.00 /
+//! -0.12 mm; `--ssim 0` 2.71 mm, z -1.07 (the image-plane error stays about 1.9 mm in all).
+//! Ruled out with temporary hooks (not kept): the silhouette's asymmetry (colour L1 and SSIM
+//! over the whole crop, spill compared with black: the mean error along the viewing direction
+//! went -1.54 -> -1.93 / -1.60 mm), the joint phase's Adam pose steps (off: -1.80), the
+//! registration's Adam steps (off: -1.53).
+//! From the tracker's poses (`--start`, as above) the colour residuals of the alignment double
+//! the image-plane error: `--sigma-color 0` 1.48 -> 2.12 mm (xy 1.13; default 2.76, xy 1.82),
+//! with the median depth in the alignment as well 1.88 mm. Neither beat the tracker, and in the
+//! synchronous bench (`sixdope bench bench/synthetic.toml --sync`) the median depth without
+//! colour gave mean ADD 95.66 (default 95.73, `--no-field` 95.59); a pose prior towards the
+//! tracker's poses in the alignment (2 mm / 0.5 deg per observed pixel) held the keyframes at
+//! 1.45-1.53 mm but lost the can's gain (mean ADD 95.45).
 
 use rand::{Rng, SeedableRng};
 use sixdope_geom::{Se3, Vec3, so3};
@@ -73,6 +96,7 @@ struct Args {
     batch: usize,
     model: Option<String>,
     synth_seed: u64,
+    bias: bool,
 }
 
 fn parse() -> Result<Args, String> {
@@ -94,6 +118,7 @@ fn parse() -> Result<Args, String> {
         batch: 0,
         model: None,
         synth_seed: 1,
+        bias: false,
     };
     let mut it = std::env::args().skip(1);
     while let Some(flag) = it.next() {
@@ -134,6 +159,14 @@ fn parse() -> Result<Args, String> {
             "--model" => a.model = Some(value()?),
             "--synth-seed" => a.synth_seed = num(value()?)? as u64,
             "--align-crop" => a.field.align_crop = num(value()?)? as usize,
+            "--sigma-color" => a.field.align.sigma_color = num(value()?)?,
+            "--bias" => a.bias = true,
+            "--freeze" => {
+                let f = &mut a.field;
+                (f.pose_lr_translation, f.pose_lr_rotation) = (0.0, 0.0);
+                (f.register_iterations, f.align_register, f.align_every) = (0, false, 0);
+                (f.refine_iterations, f.align.iterations) = (0, 0);
+            }
             other => return Err(format!("unknown option {other} (see the example's docs)")),
         }
     }
@@ -195,6 +228,49 @@ fn per_view(poses: &[(usize, Se3)], starts: &[Se3], gt: &[Se3], frames: &[usize]
     v.join(" ")
 }
 
+/// Signed offset of the field's surface from the true one, rendered at the true poses `gt` of
+/// the keyframes (`frames`) and compared with the noise-free depth of `clean`: the medians
+/// (millimetres, positive = the model lies behind the surface as the camera sees it) of
+/// `depth / alpha` and of the median depth, over mask pixels the render covers (`alpha >= 0.5`)
+/// within 2 cm of the truth.
+fn depth_offset(
+    field: &ObjectField,
+    clean: &Synthesizer,
+    frames: &[usize],
+    gt: &[Se3],
+) -> Result<(f64, f64), Box<dyn std::error::Error>> {
+    let camera = clean.camera();
+    let (mut blended, mut median) = (Vec::new(), Vec::new());
+    for (&i, pose) in frames.iter().zip(gt) {
+        let f = clean.frame(i);
+        let out = field.render(&camera, pose, None)?;
+        for y in 0..camera.height {
+            for x in 0..camera.width {
+                let (a, d) = (out.alpha[(x, y)], f.depth[(x, y)] as f64);
+                if !f.mask[(x, y)] || d <= 0.0 || a < 0.5 {
+                    continue;
+                }
+                let e = out.depth[(x, y)] / a - d;
+                if e.abs() < 0.02 {
+                    blended.push(e);
+                }
+                let m = out.median_depth[(x, y)];
+                if m > 0.0 && (m - d).abs() < 0.02 {
+                    median.push(m - d);
+                }
+            }
+        }
+    }
+    let mid = |v: &mut Vec<f64>| {
+        if v.is_empty() {
+            return f64::NAN;
+        }
+        let k = v.len() / 2;
+        *v.select_nth_unstable_by(k, f64::total_cmp).1 * 1e3
+    };
+    Ok((mid(&mut blended), mid(&mut median)))
+}
+
 fn fmt(e: &[f64; 4]) -> String {
     format!(
         "{:.2} mm / {:.2} deg (z {:+.2}, xy {:.2})",
@@ -204,7 +280,7 @@ fn fmt(e: &[f64; 4]) -> String {
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let a = parse()?;
-    let synth = Synthesizer::new(&SynthConfig {
+    let synth_cfg = SynthConfig {
         frames: if a.total > 0 {
             a.total
         } else {
@@ -219,7 +295,23 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         occluders: a.occluders,
         noise: a.noise,
         ..Default::default()
+    };
+    let synth = Synthesizer::new(&synth_cfg)?;
+    // The same sequence without sensor noise, for `--bias`.
+    let clean = Synthesizer::new(&SynthConfig {
+        noise: NoiseLevel::None,
+        ..synth_cfg
     })?;
+    let bias = |field: &ObjectField, frames: &[usize], gt: &[Se3]| {
+        if !a.bias {
+            return Ok::<(), Box<dyn std::error::Error>>(());
+        }
+        let (b, m) = depth_offset(field, &clean, frames, gt)?;
+        println!(
+            "  model at the true poses: depth/alpha {b:+.2} mm, median depth {m:+.2} mm behind the surface"
+        );
+        Ok(())
+    };
     let camera = synth.camera();
     // Mean errors before and after each round (in batch mode: before, after the final round).
     let rounds = if a.batch > 0 { 1 } else { a.rounds };
@@ -288,6 +380,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             let report = field.run_final_round()?;
             println!("  {}", per_view(&report.poses, &starts, &gt, &frames));
             let after = errors(&report.poses, &gt);
+            bias(&field, &frames, &gt)?;
             println!(
                 "batch {}: {} -> {} in {:.1} s",
                 a.batch,
@@ -323,6 +416,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             );
             mean[r + 1] = std::array::from_fn(|k| mean[r + 1][k] + after[k] / a.seeds as f64);
         }
+        bias(&field, &frames, &gt)?;
         println!("{line}");
     }
     let all: Vec<String> = mean.iter().map(fmt).collect();
