@@ -546,34 +546,16 @@ impl ObjectField {
         max_angle: f64,
         pixel_m: f64,
     ) -> Result<Vec<RenderedKeyframe>, FieldError> {
-        self.virtual_views(level, pixel_m, |near| near <= max_angle, true)
+        self.virtual_views(level, pixel_m, |near| near <= max_angle)
     }
 
-    /// The field's silhouette (rendered opacity; depth all 0, colour black) from the virtual
-    /// viewpoints of [`Self::virtual_depths`] that lie *beyond* `max_angle` of every keyframe's
-    /// viewing direction: the sides no keyframe faced. Their depth would be the splats' back
-    /// sides, but their outline still bounds the object, so a fusion may carve free space
-    /// outside it and close the surface there (the visual hull of the field). The outline is
-    /// only as complete as the field, though: where the splats end (a side no keyframe saw),
-    /// so does it, and such a closure cuts that side off (on mustard0 it cut 2 cm off the
-    /// unseen back). `sixdope track` closes its mesh along the measured masks instead.
-    pub fn virtual_silhouettes(
-        &self,
-        level: usize,
-        max_angle: f64,
-        pixel_m: f64,
-    ) -> Result<Vec<RenderedKeyframe>, FieldError> {
-        self.virtual_views(level, pixel_m, |near| near > max_angle, false)
-    }
-
-    /// The virtual views of the anchors whose angle to the nearest keyframe direction passes
-    /// `keep`, with the rendered depth and colour when `with_depth`.
+    /// The virtual views (rendered depth and colour) of the anchors whose angle to the nearest
+    /// keyframe direction passes `keep`.
     fn virtual_views(
         &self,
         level: usize,
         pixel_m: f64,
         keep: impl Fn(f64) -> bool,
-        with_depth: bool,
     ) -> Result<Vec<RenderedKeyframe>, FieldError> {
         let (c, r) = (self.centre, self.radius);
         if self.keyframes.is_empty() || r <= 0.0 || pixel_m.is_nan() || pixel_m <= 0.0 {
@@ -593,10 +575,8 @@ impl ObjectField {
             return Ok(Vec::new());
         };
         let f = d / pixel_m;
-        // Silhouettes must show all of the outline (a cut-off one carves nothing beyond the
-        // image); depth views need only the surface near the centre.
-        let span = if with_depth { 2.6 } else { 3.4 };
-        let size = ((span * r * f / d).ceil() as usize).clamp(16, 1024);
+        // The views need only the surface near the centre, not all of the outline.
+        let size = ((2.6 * r * f / d).ceil() as usize).clamp(16, 1024);
         let half = (size as f64 - 1.0) / 2.0;
         let cam = PinholeCamera::new(f, f, half, half, size, size)
             .map_err(|e| FieldError::NotReady(format!("virtual camera: {e}")))?;
@@ -621,30 +601,18 @@ impl ObjectField {
             let r_obj_cam = sixdope_geom::Mat3::from_columns(&[x, y, z]);
             let t_cam_obj = Se3::new(r_obj_cam, eye).inverse();
             let rend = self.render(&cam, &t_cam_obj, None)?;
-            let (depth, rgb) = if with_depth {
-                let rgb = Image::from_fn(size, size, |x, y| {
-                    let a = rend.alpha[(x, y)].max(1e-6);
-                    let col = rend.color[(x, y)];
-                    let q = |v: f64| ((v / a) * 255.0).round().clamp(0.0, 255.0) as u8;
-                    [q(col[0]), q(col[1]), q(col[2])]
-                });
-                (surface_depth(&rend, 0.5), rgb)
-            } else {
-                (
-                    Image::filled(size, size, 0.0),
-                    Image::filled(size, size, [0; 3]),
-                )
-            };
-            let mut alpha = rend.alpha.map(|a| *a as f32);
-            if !with_depth {
-                fill_enclosed(&mut alpha, EMPTY_BELOW_ALPHA);
-            }
+            let rgb = Image::from_fn(size, size, |x, y| {
+                let a = rend.alpha[(x, y)].max(1e-6);
+                let col = rend.color[(x, y)];
+                let q = |v: f64| ((v / a) * 255.0).round().clamp(0.0, 255.0) as u8;
+                [q(col[0]), q(col[1]), q(col[2])]
+            });
             out.push(RenderedKeyframe {
                 id: usize::MAX - i,
                 camera: cam,
                 t_cam_obj,
-                depth,
-                alpha,
+                depth: surface_depth(&rend, 0.5),
+                alpha: rend.alpha.map(|a| *a as f32),
                 rgb,
             });
         }
@@ -659,22 +627,8 @@ impl ObjectField {
 }
 
 /// Rendered opacity below which a ray holds (almost) no splat: where a fusion of the field's
-/// renders may carve free space, and from which a silhouette counts a pixel as the object's.
+/// renders may carve free space.
 pub const EMPTY_BELOW_ALPHA: f32 = 0.05;
-
-/// Raises to 1 every pixel of `alpha` below `thr` that the image border cannot reach through
-/// other such pixels (4-connected): the holes a silhouette shows where the field is an open
-/// shell (looking through a part no keyframe saw), which are inside the object, not free space.
-fn fill_enclosed(alpha: &mut Image<f32>, thr: f32) {
-    let (w, h) = alpha.size();
-    let mut inside: Vec<bool> = alpha.as_slice().iter().map(|&a| a >= thr).collect();
-    crate::mask::fill_holes(&mut inside, w, (0, 0, w, h), w * h);
-    for (a, &m) in alpha.as_mut_slice().iter_mut().zip(&inside) {
-        if m && *a < thr {
-            *a = 1.0;
-        }
-    }
-}
 
 /// A keyframe (or virtual) viewpoint with the field's rendered depth, for mesh fusion.
 #[derive(Debug, Clone)]

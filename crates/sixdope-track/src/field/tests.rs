@@ -339,59 +339,21 @@ fn rendered_depth_matches_gt_depth_with_gt_poses() {
     assert!(med < 0.002, "median depth error {med}");
     assert!(err.len() as f64 > 0.9 * n_mask as f64);
 
-    // The views ring the equator: the poles' anchors are beyond 45 degrees of every keyframe and
-    // give silhouettes (no depth, holes filled); the others give depth views.
+    // The views ring the equator: the poles' anchors are beyond 45 degrees of every keyframe
+    // and give no view (they would see the splats' back sides); the others give depth views
+    // that see the surface.
     let (lim, px) = (45f64.to_radians(), 0.002);
-    let with_depth = field.virtual_depths(1, lim, px).unwrap();
-    let outlines = field.virtual_silhouettes(1, lim, px).unwrap();
-    assert_eq!(
-        with_depth.len() + outlines.len(),
-        super::selection::icosahedron_anchors(1).len()
+    let views = field.virtual_depths(1, lim, px).unwrap();
+    let anchors = super::selection::icosahedron_anchors(1).len();
+    assert!(
+        !views.is_empty() && views.len() < anchors,
+        "{} of {anchors}",
+        views.len()
     );
-    assert!(!outlines.is_empty() && !with_depth.is_empty());
-    for o in &outlines {
-        assert!(with_depth.iter().all(|d| d.id != o.id));
-        assert!(o.depth.as_slice().iter().all(|&d| d == 0.0));
-        let inside = o
-            .alpha
-            .as_slice()
-            .iter()
-            .filter(|&&a| a >= EMPTY_BELOW_ALPHA)
-            .count();
-        assert!(inside > 100, "{inside}");
-        let mut again = o.alpha.clone();
-        super::fill_enclosed(&mut again, EMPTY_BELOW_ALPHA);
-        assert_eq!(
-            again.as_slice(),
-            o.alpha.as_slice(),
-            "no enclosed holes left"
-        );
+    for v in &views {
+        let seen = v.depth.as_slice().iter().filter(|&&d| d > 0.0).count();
+        assert!(seen > 100, "virtual view {} sees {seen} px", v.id);
     }
-}
-
-#[test]
-fn fill_enclosed_fills_holes_not_bays() {
-    // A ring (its hole enclosed) and a C (its bay open to the border) at opacity 0.9.
-    let mut a = Image::filled(40, 20, 0.0f32);
-    for y in 2..18 {
-        for x in 2..18 {
-            let ring = !(6..14).contains(&x) || !(6..14).contains(&y);
-            if ring {
-                a[(x, y)] = 0.9;
-            }
-        }
-        for x in 22..38 {
-            let c = !(26..38).contains(&x) || !(6..14).contains(&y);
-            if c {
-                a[(x, y)] = 0.9;
-            }
-        }
-    }
-    super::fill_enclosed(&mut a, EMPTY_BELOW_ALPHA);
-    assert_eq!(a[(10, 10)], 1.0, "the ring's hole is filled");
-    assert_eq!(a[(30, 10)], 0.0, "the C's bay stays empty");
-    assert_eq!(a[(0, 0)], 0.0);
-    assert_eq!(a[(3, 3)], 0.9);
 }
 
 #[test]
