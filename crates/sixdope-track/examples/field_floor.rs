@@ -71,6 +71,17 @@
 //! colour gave mean ADD 95.66 (default 95.73, `--no-field` 95.59); a pose prior towards the
 //! tracker's poses in the alignment (2 mm / 0.5 deg per observed pixel) held the keyframes at
 //! 1.45-1.53 mm but lost the can's gain (mean ADD 95.45).
+//!
+//! The mechanism, as far as measured: training with colour leaves `depth / alpha` behind the
+//! surface even at fixed true poses (`--freeze` +0.40 mm, `--freeze --rgb 0` -0.03 mm; the
+//! median depth +0.06 / -0.13), and every pose step that uses it or colour pulls the views in.
+//! With the poses moved only by a Gauss-Newton alignment on the median depth without colour
+//! (hooks: no Adam pose steps in the joint phase or at registration) the drift fell to -0.43
+//! mm along the viewing direction and the rounds ended 1.48 mm from exact poses (default
+//! 2.53 mm in that measurement): no better than the tracker's 1.48 mm, the rest being the
+//! image-plane slide along the box's faces. A stronger distortion term moves the bias but not
+//! the error: `--dist 50` 2.39 mm (z -1.18, model +0.53 / +0.16 mm), `--dist 200` 3.34 mm (z
+//! +0.17, xy 3.08). `--max-crop 192`: 1.65 mm (z -1.31, xy 0.93) in 1.6x the time.
 
 use rand::{Rng, SeedableRng};
 use sixdope_geom::{Se3, Vec3, so3};
