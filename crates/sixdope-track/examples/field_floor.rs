@@ -308,16 +308,20 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         ..Default::default()
     };
     let synth = Synthesizer::new(&synth_cfg)?;
-    // The same sequence without sensor noise, for `--bias`.
-    let clean = Synthesizer::new(&SynthConfig {
-        noise: NoiseLevel::None,
-        ..synth_cfg
-    })?;
+    // The same sequence without sensor noise, for `--bias` only.
+    let clean = if a.bias {
+        Some(Synthesizer::new(&SynthConfig {
+            noise: NoiseLevel::None,
+            ..synth_cfg
+        })?)
+    } else {
+        None
+    };
     let bias = |field: &ObjectField, frames: &[usize], gt: &[Se3]| {
-        if !a.bias {
+        let Some(clean) = &clean else {
             return Ok::<(), Box<dyn std::error::Error>>(());
-        }
-        let (b, m) = depth_offset(field, &clean, frames, gt)?;
+        };
+        let (b, m) = depth_offset(field, clean, frames, gt)?;
         println!(
             "  model at the true poses: depth/alpha {b:+.2} mm, median depth {m:+.2} mm behind the surface"
         );
