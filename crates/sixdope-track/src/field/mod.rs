@@ -202,11 +202,12 @@ pub struct FieldConfig {
     /// its many rounds, lost on the cracker box (ADD 94.29 -> 93.34, CD 0.245 -> 0.302): see
     /// [`Self::prune_every`].
     pub prune_tau: f64,
-    /// Steps between two opacity-percentile prunings (a multiple of
-    /// [`Self::density_every`]; 0: never). At 200 (every second density step, once per
-    /// 300-step round) the synchronous synthetic cracker box keeps its accuracy (ADD 94.51, CD
-    /// 0.220 cm, against 94.29 / 0.245 with tau 0.6 and 93.34 / 0.302 pruning every 100
-    /// steps) and mustard0 its gain (CD 0.395 cm, ADD 91.84; one run each, `sixdope bench
+    /// Steps between two opacity-percentile prunings (0: never). They run with density
+    /// control, at the first density step at or after each multiple of this, so a value that
+    /// is a multiple of [`Self::density_every`] prunes exactly at its multiples. At 200 (every
+    /// second density step, once per 300-step round) the synchronous synthetic cracker box
+    /// keeps its accuracy (ADD 94.51, CD 0.220 cm, against 94.29 / 0.245 with tau 0.6 and
+    /// 93.34 / 0.302 pruning every 100 steps) and mustard0 its gain (CD 0.395 cm, ADD 91.84; one run each, `sixdope bench
     /// bench/synthetic.toml --sync --only cracker`).
     pub prune_every: usize,
     /// Fraction pruned per pruning step (5 %).
@@ -546,17 +547,6 @@ impl ObjectField {
         max_angle: f64,
         pixel_m: f64,
     ) -> Result<Vec<RenderedKeyframe>, FieldError> {
-        self.virtual_views(level, pixel_m, |near| near <= max_angle)
-    }
-
-    /// The virtual views (rendered depth and colour) of the anchors whose angle to the nearest
-    /// keyframe direction passes `keep`.
-    fn virtual_views(
-        &self,
-        level: usize,
-        pixel_m: f64,
-        keep: impl Fn(f64) -> bool,
-    ) -> Result<Vec<RenderedKeyframe>, FieldError> {
         let (c, r) = (self.centre, self.radius);
         if self.keyframes.is_empty() || r <= 0.0 || pixel_m.is_nan() || pixel_m <= 0.0 {
             return Ok(Vec::new());
@@ -586,7 +576,7 @@ impl ObjectField {
                 .iter()
                 .map(|(v, _)| v.dot(a).clamp(-1.0, 1.0).acos())
                 .fold(f64::INFINITY, f64::min);
-            if !keep(near) {
+            if near > max_angle {
                 continue;
             }
             let eye = c + a * d;

@@ -475,8 +475,12 @@ pub(crate) fn run_round(
                 )?;
                 adam.remap(&o);
             }
-            // Vanilla pruning (the ablation) runs at every density step, as 3DGS's does.
-            if cfg.vanilla_pruning || (cfg.prune_every > 0 && (it + 1) % cfg.prune_every == 0) {
+            // Vanilla pruning (the ablation) runs at every density step, as 3DGS's does; the
+            // percentile one at the first density step at or after each multiple of
+            // `prune_every` (a step count that is not a multiple of `density_every` still prunes).
+            let pe = cfg.prune_every;
+            let (from, to) = (it + 1 - cfg.density_every, it + 1);
+            if cfg.vanilla_pruning || (pe > 0 && to / pe > from / pe) {
                 let o = prune(&mut model, &cfg)?;
                 adam.remap(&o);
             }
