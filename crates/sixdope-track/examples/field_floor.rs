@@ -25,7 +25,8 @@
 //! keyframe's error before / after, mm and deg), `--batch N` (as `sixdope track --sync`: a
 //! round after every N keyframes, then the final round; prints each keyframe's error after the
 //! final one), `--sigma-color F` (`align.sigma_color`, 0: the Gauss-Newton alignment without
-//! colour), `--freeze` (no pose moves at all: no pose learning rates, registration, alignment
+//! colour), `--gain-radius N` (`align.gain_radius`: the colour residual's local gain, robust
+//! to view-dependent shading; 0 off), `--freeze` (no pose moves at all: no pose learning rates, registration, alignment
 //! or refinement; what the splats alone make of the start poses), `--bias` (after the last
 //! round, the model's signed depth offset at the true poses against the noise-free depth:
 //! medians of `depth / alpha` and of the median depth, positive behind the surface).
@@ -82,6 +83,18 @@
 //! image-plane slide along the box's faces. A stronger distortion term moves the bias but not
 //! the error: `--dist 50` 2.39 mm (z -1.18, model +0.53 / +0.16 mm), `--dist 200` 3.34 mm (z
 //! +0.17, xy 3.08). `--max-crop 192`: 1.65 mm (z -1.31, xy 0.93) in 1.6x the time.
+//!
+//! View-dependent shading (2026-12-20): `sixdope synth` shades with a light fixed to the
+//! camera (0.4 + 0.7 cos), which the splats' one colour each cannot follow. Rendered without the
+//! diffuse term (a temporary hook, not kept) the box's rounds from exact poses ended at 2.83 mm
+//! with the image-plane error down from 1.88 to 1.25 mm but the drift towards the cameras up
+//! (z -2.44, model +1.95 / +1.59 mm behind; `--freeze` +0.60 / +0.08): shading explains part of
+//! the slide, not the drift. The tomato-soup can's rotation (a turn about its axis) went 3.26 ->
+//! 1.52 deg. `--gain-radius 4` (the alignment's local colour gain) gives 1.44 deg there and
+//! 2.16 mm on the box (raw 2.59); from the tracker's poses see the align module. Also tried with
+//! hooks: colour not moving the splat centres at all (2.71 mm, z -0.53, model 0.34 mm in
+//! front), or not along the viewing ray (2.40 mm, model +1.04 mm: the offset does not come from
+//! there); median depth in the alignment and in the depth loss with the gain (2.07 mm, z -1.36).
 
 use rand::{Rng, SeedableRng};
 use sixdope_geom::{Se3, Vec3, so3};
@@ -171,6 +184,7 @@ fn parse() -> Result<Args, String> {
             "--synth-seed" => a.synth_seed = num(value()?)? as u64,
             "--align-crop" => a.field.align_crop = num(value()?)? as usize,
             "--sigma-color" => a.field.align.sigma_color = num(value()?)?,
+            "--gain-radius" => a.field.align.gain_radius = num(value()?)? as usize,
             "--bias" => a.bias = true,
             "--freeze" => {
                 let f = &mut a.field;

@@ -12,7 +12,25 @@
 //!   moves the rendered image by `J_pi(V) (rho + phi x V)`, so the Jacobian is
 //!   `[-a; a x V] / sigma_c` with `a = J_pi(V)^T grad c(p)` (central differences on the render).
 //!
-//! Both are robustified by Huber weights (IRLS). Pixels of the observation the render misses
+//! With [`AlignConfig::gain_radius`] set (it is 0, off, by default), the colour residual compares
+//! the render scaled by a local gain, `g(p) c(p) - C(p)`, per channel: `g(p)` is the ratio of the box means (radius [`AlignConfig::gain_radius`]) of `C`
+//! and `c` over the pixels both cover, held constant in the Jacobian. The splats' colour is one
+//! colour per splat whatever the viewpoint (SH degree 0), while the observed shading changes
+//! with it (a light fixed to the camera or the room while the object turns): compared raw, the
+//! shading baked into the model pulls each view towards the viewpoints it was learnt from, most
+//! visibly as a turn about a can's axis, where colour is all that holds the pose. Measured with
+//! `examples/field_floor --gain-radius R` on the bench's tomato-soup can (its 36 keyframes,
+//! `--batch 5`, one run each): from exact poses 3.26 deg after the rounds with raw colour,
+//! 1.52 deg on the same sequence rendered without diffuse shading (a temporary hook in the
+//! synthesizer's light, not kept), 1.44 deg with R = 4 and 1.98
+//! with R = 8; from the tracker's poses (3.57 deg) 4.69 deg raw and 2.82 deg with R = 4. It is
+//! not the default because the gain also absorbs some of the texture's own signal: on the field
+//! tests' unshaded box, one round from 1 cm / 3 deg reaches only 2.5x in rotation on one
+//! perturbation seed with R = 4 (2.9x with R = 12; the test asks 3x), and on the bench's box
+//! (39 keyframes from the tracker's poses, one run each) R = 4 ended at 2.98 mm against 2.75
+//! raw, on its can at 10.61 deg against 10.49 (from 11.93).
+//!
+//! All residuals are robustified by Huber weights (IRLS). Pixels of the observation the render misses
 //! cost a fixed `miss_cost` each (so that sliding off the model is not free); the step is taken
 //! when the mean cost drops, else the damping grows. The twist is `[rho; phi]` on the left of
 //! `T_cam_obj` (camera frame), the convention of the rest of the crate.
@@ -20,7 +38,7 @@
 use sixdope_geom::{Mat6, Se3, Vec3, Vec6};
 use sixdope_splat::{Backend, CpuBackend, RenderCamera, RenderOutput, Roi, SplatModel};
 
-use super::loss::Target;
+use super::loss::{Target, box_sum};
 use super::{FieldError, Keyframe};
 
 /// Settings of the Gauss-Newton pose alignment.
@@ -38,6 +56,10 @@ pub struct AlignConfig {
     pub huber: f64,
     /// Depth pairs farther apart than this (metres, along the ray) are not matched.
     pub max_depth_gap: f64,
+    /// Radius (pixels of the alignment crop) of the box window of the colour residual's local
+    /// gain, which makes colour alignment robust to view-dependent shading (module docs); 0 (the
+    /// default) compares raw colours.
+    pub gain_radius: usize,
     /// Cost (in squared sigmas) of an observed pixel the render does not cover.
     pub miss_cost: f64,
     /// Largest step per iteration: translation (metres) ...
@@ -55,6 +77,7 @@ impl Default for AlignConfig {
             sigma_alpha: 0.5,
             huber: 1.5,
             max_depth_gap: 0.02,
+            gain_radius: 0,
             miss_cost: 0.0,
             max_step_translation: 0.02,
             max_step_rotation: 0.1,
@@ -135,6 +158,36 @@ fn rendered_point(
     (dr.is_finite() && dr > 0.0).then(|| (dr, view.unproject(x as f64, y as f64, dr)))
 }
 
+/// Per pixel and channel, the gain `g = mean(C) / mean(c)` that brings the rendered colour `c`
+/// (normalised by alpha) to the observed `C`, the means taken over the pixels within `r` (box
+/// window) that the mask and the render (`alpha >= 0.5`) both cover; clamped to `[1/4, 4]`, and 1
+/// where the window holds almost no rendered colour.
+fn local_gains(out: &RenderOutput, t: &Target, r: usize) -> Vec<[f64; 3]> {
+    let (w, h) = t.mask.size();
+    let covered = |i: usize| t.mask.as_slice()[i] && out.alpha.as_slice()[i] >= 0.5;
+    let mut gains = vec![[1.0; 3]; w * h];
+    for ch in 0..3 {
+        let (rendered, observed): (Vec<f64>, Vec<f64>) = (0..w * h)
+            .map(|i| {
+                if covered(i) {
+                    let a = out.alpha.as_slice()[i];
+                    (out.color.as_slice()[i][ch] / a, t.color.as_slice()[i][ch])
+                } else {
+                    (0.0, 0.0)
+                }
+            })
+            .unzip();
+        let sr = box_sum(&rendered, w, h, r);
+        let so = box_sum(&observed, w, h, r);
+        for ((g, r), o) in gains.iter_mut().zip(&sr).zip(&so) {
+            if *r > 1e-3 {
+                g[ch] = (o / r).clamp(0.25, 4.0);
+            }
+        }
+    }
+    gains
+}
+
 /// Builds the normal equations for the render `out` of keyframe `k` from `cam`.
 fn build(out: &RenderOutput, t: &Target, cam: &RenderCamera, cfg: &AlignConfig) -> System {
     let view = cam.view();
@@ -147,6 +200,8 @@ fn build(out: &RenderOutput, t: &Target, cam: &RenderCamera, cfg: &AlignConfig) 
         n_obs: 0,
     };
     let mut n_obs = 0usize;
+    let gains = (cfg.sigma_color > 0.0 && cfg.gain_radius > 0)
+        .then(|| local_gains(out, t, cfg.gain_radius));
     let norm_color = |x: usize, y: usize| -> Option<[f64; 3]> {
         let a = out.alpha[(x, y)];
         (a >= 0.5).then(|| {
@@ -222,11 +277,12 @@ fn build(out: &RenderOutput, t: &Target, cam: &RenderCamera, cfg: &AlignConfig) 
                 continue;
             };
             let obs = t.color[(x, y)];
+            let gain = gains.as_ref().map_or([1.0; 3], |g| g[y * w + x]);
             for ch in 0..3 {
-                let gx = 0.5 * (cr[ch] - cl[ch]);
-                let gy = 0.5 * (cd[ch] - cu[ch]);
+                let gx = 0.5 * (cr[ch] - cl[ch]) * gain[ch];
+                let gy = 0.5 * (cd[ch] - cu[ch]) * gain[ch];
                 let j = image_jacobian(gx, gy, &v, &view) / cfg.sigma_color;
-                let r = (c[ch] - obs[ch]) / cfg.sigma_color;
+                let r = (gain[ch] * c[ch] - obs[ch]) / cfg.sigma_color;
                 // Three channels weigh as one depth pixel.
                 let (cst, wgt) = huber(r, cfg.huber);
                 sys.cost += cst / 3.0;

@@ -117,7 +117,7 @@ fn window(i: usize, r: usize, len: usize) -> (usize, usize) {
 /// SSIM of one view takes 24 of these; with a fresh prefix vector per row and a column-major
 /// second pass they were a sixth of a training round. The additions are the same, in the same
 /// order, as in that version, so the sums are the same to the bit.
-fn box_sum(v: &[f64], w: usize, h: usize, r: usize) -> Vec<f64> {
+pub(super) fn box_sum(v: &[f64], w: usize, h: usize, r: usize) -> Vec<f64> {
     if w == 0 || h == 0 {
         return Vec::new();
     }

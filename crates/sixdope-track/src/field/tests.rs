@@ -706,6 +706,68 @@ fn gauss_newton_alignment_against_gt_splats_recovers_the_pose() {
     }
 }
 
+/// Colour alignment under shading the splats do not model: the observed colour of each view is
+/// the GT splats' colour times a Lambert + ambient shade of the rendered normal under a light
+/// fixed to the camera (0.4 + 0.7 cos, as `sixdope synth` renders), so each face's brightness
+/// changes with the viewpoint. With the depth term switched off (and no silhouette), the local
+/// gain of the colour residual lands well closer than raw colours (measured: raw 2.41 mm /
+/// 0.63 deg, with a gain radius of 4 px 1.33 mm / 0.26 deg; raw colours on unshaded views
+/// 0.49 mm / 0.12 deg, for reference; a radius of 12 px gives 0.54 mm / 0.15 deg here, but
+/// 4 px did better on the synthetic tomato-soup can, see the align module).
+#[test]
+fn colour_alignment_with_local_gain_ignores_view_dependent_shading() {
+    let gt = gt_box();
+    let cfg = FieldConfig::default();
+    let light = Vec3::new(-0.35, -0.75, -0.56).normalize();
+    let colour_only = super::align::AlignConfig {
+        sigma_depth: 1e3,
+        sigma_alpha: 0.0,
+        ..cfg.align
+    };
+    let mut errors = Vec::new();
+    for (shaded, gain_radius) in [(false, 0), (true, 0), (true, 4)] {
+        let ac = super::align::AlignConfig {
+            gain_radius,
+            ..colour_only
+        };
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let (mut t, mut r) = (0.0, 0.0);
+        for (i, p) in views().iter().enumerate() {
+            let mut kf = render_keyframe_exact(&gt, i, p);
+            let out = CpuBackend
+                .forward(&gt, &RenderCamera::new(kf.camera, *p).unwrap())
+                .unwrap()
+                .output;
+            kf.rgb = Image::from_fn(kf.camera.width, kf.camera.height, |x, y| {
+                let c = kf.rgb[(x, y)];
+                if !kf.mask[(x, y)] || !shaded {
+                    return c;
+                }
+                let n = Vec3::from(out.normal[(x, y)]);
+                let shade = 0.4 + 0.7 * (n.dot(&light) / n.norm().max(1e-9)).max(0.0);
+                c.map(|v| (v as f64 * shade).round().clamp(0.0, 255.0) as u8)
+            });
+            let k = super::init::prepare_keyframe(kf, &cfg).unwrap();
+            let start = perturb(p, 0.002, 1f64.to_radians(), &mut rng);
+            let (est, _) = super::align::align_pose(&gt, &k, &start, &ac).unwrap();
+            let e = pose_error(&est, p);
+            t += e.0 / 8.0;
+            r += e.1 / 8.0;
+        }
+        eprintln!(
+            "colour only, shaded {shaded}, gain radius {gain_radius}: {:.3} mm / {:.3} deg",
+            t * 1e3,
+            r.to_degrees()
+        );
+        errors.push((t, r));
+    }
+    let (plain, raw, gained) = (errors[0], errors[1], errors[2]);
+    assert!(
+        gained.0 < 0.7 * raw.0 && gained.1 < 0.7 * raw.1,
+        "unshaded {plain:?}; shaded: raw {raw:?}, with gain {gained:?}"
+    );
+}
+
 /// The registration gate's agreement measure against the ground-truth splats: at the exact
 /// pose the render neither misses the depth nor spills out of the mask. Slid 1 cm along one of
 /// the box's axes, the faces parallel to it stay in their planes, so the point-to-plane median
