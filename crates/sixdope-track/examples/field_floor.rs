@@ -26,8 +26,8 @@
 //! round after every N keyframes, then the final round; prints each keyframe's error after the
 //! final one), `--sigma-color F` (`align.sigma_color`, 0: the Gauss-Newton alignment without
 //! colour), `--gain-radius N` (`align.gain_radius`: the colour residual's local gain, robust
-//! to view-dependent shading; 0 off), `--freeze` (no pose moves at all: no pose learning rates, registration, alignment
-//! or refinement; what the splats alone make of the start poses), `--bias` (after the last
+//! to view-dependent shading; 0 off), `--freeze` (no pose moves at all: no pose learning
+//! rates, registration, alignment or refinement; what the splats alone make of the start poses), `--bias` (after the last
 //! round, the model's signed depth offset at the true poses against the noise-free depth:
 //! medians of `depth / alpha` and of the median depth, positive behind the surface).
 //!

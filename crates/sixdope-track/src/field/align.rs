@@ -13,8 +13,9 @@
 //!   `[-a; a x V] / sigma_c` with `a = J_pi(V)^T grad c(p)` (central differences on the render).
 //!
 //! With [`AlignConfig::gain_radius`] set (it is 0, off, by default), the colour residual compares
-//! the render scaled by a local gain, `g(p) c(p) - C(p)`, per channel: `g(p)` is the ratio of the box means (radius [`AlignConfig::gain_radius`]) of `C`
-//! and `c` over the pixels both cover, held constant in the Jacobian. The splats' colour is one
+//! the render scaled by a local gain, `g(p) c(p) - C(p)`, per channel: `g(p)` is the ratio of
+//! the box means (of that radius) of `C` and `c` over the pixels both cover, held constant in
+//! the Jacobian. The splats' colour is one
 //! colour per splat whatever the viewpoint (SH degree 0), while the observed shading changes
 //! with it (a light fixed to the camera or the room while the object turns): compared raw, the
 //! shading baked into the model pulls each view towards the viewpoints it was learnt from, most
@@ -22,17 +23,17 @@
 //! `examples/field_floor --gain-radius R` on the bench's tomato-soup can (its 36 keyframes,
 //! `--batch 5`, one run each): from exact poses 3.26 deg after the rounds with raw colour,
 //! 1.52 deg on the same sequence rendered without diffuse shading (a temporary hook in the
-//! synthesizer's light, not kept), 1.44 deg with R = 4 and 1.98
-//! with R = 8; from the tracker's poses (3.57 deg) 4.69 deg raw and 2.82 deg with R = 4. It is
-//! not the default because the gain also absorbs some of the texture's own signal: on the field
-//! tests' unshaded box, one round from 1 cm / 3 deg reaches only 2.5x in rotation on one
-//! perturbation seed with R = 4 (2.9x with R = 12; the test asks 3x), and on the bench's box
-//! (39 keyframes from the tracker's poses, one run each) R = 4 ended at 2.98 mm against 2.75
-//! raw, on its can at 10.61 deg against 10.49 (from 11.93).
+//! synthesizer's light, not kept), 1.44 deg with R = 4 and 1.98 with R = 8; from the tracker's
+//! poses (3.57 deg) 4.69 deg raw and 2.82 deg with R = 4. It is not the default because the gain
+//! also absorbs some of the texture's own signal: on the field tests' unshaded box, one round
+//! from 1 cm / 3 deg reaches only 2.5x in rotation on one perturbation seed with R = 4 (2.9x
+//! with R = 12; the test asks 3x), and on the bench's box (39 keyframes from the tracker's poses,
+//! one run each) R = 4 ended at 2.98 mm against 2.75 raw, on its can at 10.61 deg against 10.49
+//! (from 11.93).
 //!
-//! All residuals are robustified by Huber weights (IRLS). Pixels of the observation the render misses
-//! cost a fixed `miss_cost` each (so that sliding off the model is not free); the step is taken
-//! when the mean cost drops, else the damping grows. The twist is `[rho; phi]` on the left of
+//! All residuals are robustified by Huber weights (IRLS). Pixels of the observation the render
+//! misses cost a fixed `miss_cost` each (so that sliding off the model is not free); the step is
+//! taken when the mean cost drops, else the damping grows. The twist is `[rho; phi]` on the left of
 //! `T_cam_obj` (camera frame), the convention of the rest of the crate.
 
 use sixdope_geom::{Mat6, Se3, Vec3, Vec6};
@@ -179,9 +180,9 @@ fn local_gains(out: &RenderOutput, t: &Target, r: usize) -> Vec<[f64; 3]> {
             .unzip();
         let sr = box_sum(&rendered, w, h, r);
         let so = box_sum(&observed, w, h, r);
-        for ((g, r), o) in gains.iter_mut().zip(&sr).zip(&so) {
-            if *r > 1e-3 {
-                g[ch] = (o / r).clamp(0.25, 4.0);
+        for ((g, rs), os) in gains.iter_mut().zip(&sr).zip(&so) {
+            if *rs > 1e-3 {
+                g[ch] = (os / rs).clamp(0.25, 4.0);
             }
         }
     }

@@ -207,8 +207,8 @@ pub struct FieldConfig {
     /// is a multiple of [`Self::density_every`] prunes exactly at its multiples. At 200 (every
     /// second density step, once per 300-step round) the synchronous synthetic cracker box
     /// keeps its accuracy (ADD 94.51, CD 0.220 cm, against 94.29 / 0.245 with tau 0.6 and
-    /// 93.34 / 0.302 pruning every 100 steps) and mustard0 its gain (CD 0.395 cm, ADD 91.84; one run each, `sixdope bench
-    /// bench/synthetic.toml --sync --only cracker`).
+    /// 93.34 / 0.302 pruning every 100 steps) and mustard0 its gain (CD 0.395 cm, ADD 91.84;
+    /// one run each, `sixdope bench bench/synthetic.toml --sync --only cracker`).
     pub prune_every: usize,
     /// Fraction pruned per pruning step (5 %).
     pub prune_fraction: f64,

@@ -724,38 +724,45 @@ fn colour_alignment_with_local_gain_ignores_view_dependent_shading() {
         sigma_alpha: 0.0,
         ..cfg.align
     };
+    // The keyframes as rendered and shaded, each prepared once for every configuration.
+    let (mut plain, mut shaded) = (Vec::new(), Vec::new());
+    for (i, p) in views().iter().enumerate() {
+        let kf = render_keyframe_exact(&gt, i, p);
+        let out = CpuBackend
+            .forward(&gt, &RenderCamera::new(kf.camera, *p).unwrap())
+            .unwrap()
+            .output;
+        let mut lit = kf.clone();
+        lit.rgb = Image::from_fn(kf.camera.width, kf.camera.height, |x, y| {
+            let c = kf.rgb[(x, y)];
+            if !kf.mask[(x, y)] {
+                return c;
+            }
+            let n = Vec3::from(out.normal[(x, y)]);
+            let shade = 0.4 + 0.7 * (n.dot(&light) / n.norm().max(1e-9)).max(0.0);
+            c.map(|v| (v as f64 * shade).round().clamp(0.0, 255.0) as u8)
+        });
+        plain.push(super::init::prepare_keyframe(kf, &cfg).unwrap());
+        shaded.push(super::init::prepare_keyframe(lit, &cfg).unwrap());
+    }
     let mut errors = Vec::new();
-    for (shaded, gain_radius) in [(false, 0), (true, 0), (true, 4)] {
+    for (is_shaded, gain_radius) in [(false, 0), (true, 0), (true, 4)] {
         let ac = super::align::AlignConfig {
             gain_radius,
             ..colour_only
         };
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
         let (mut t, mut r) = (0.0, 0.0);
-        for (i, p) in views().iter().enumerate() {
-            let mut kf = render_keyframe_exact(&gt, i, p);
-            let out = CpuBackend
-                .forward(&gt, &RenderCamera::new(kf.camera, *p).unwrap())
-                .unwrap()
-                .output;
-            kf.rgb = Image::from_fn(kf.camera.width, kf.camera.height, |x, y| {
-                let c = kf.rgb[(x, y)];
-                if !kf.mask[(x, y)] || !shaded {
-                    return c;
-                }
-                let n = Vec3::from(out.normal[(x, y)]);
-                let shade = 0.4 + 0.7 * (n.dot(&light) / n.norm().max(1e-9)).max(0.0);
-                c.map(|v| (v as f64 * shade).round().clamp(0.0, 255.0) as u8)
-            });
-            let k = super::init::prepare_keyframe(kf, &cfg).unwrap();
+        let keyframes = if is_shaded { &shaded } else { &plain };
+        for (k, p) in keyframes.iter().zip(views().iter()) {
             let start = perturb(p, 0.002, 1f64.to_radians(), &mut rng);
-            let (est, _) = super::align::align_pose(&gt, &k, &start, &ac).unwrap();
+            let (est, _) = super::align::align_pose(&gt, k, &start, &ac).unwrap();
             let e = pose_error(&est, p);
             t += e.0 / 8.0;
             r += e.1 / 8.0;
         }
         eprintln!(
-            "colour only, shaded {shaded}, gain radius {gain_radius}: {:.3} mm / {:.3} deg",
+            "colour only, shaded {is_shaded}, gain radius {gain_radius}: {:.3} mm / {:.3} deg",
             t * 1e3,
             r.to_degrees()
         );
