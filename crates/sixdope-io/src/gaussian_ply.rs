@@ -2,12 +2,15 @@
 //! one `vertex` element with the float32 properties
 //! `x y z nx ny nz f_dc_0 f_dc_1 f_dc_2 opacity scale_0 scale_1 rot_0 rot_1 rot_2 rot_3`, binary
 //! little-endian. Opacity is stored as a logit, scales as natural logs (metres), the rotation as
-//! a quaternion `(w, x, y, z)`; `f_dc_*` are degree-0 SH colour coefficients.
+//! a quaternion `(w, x, y, z)`; `f_dc_*` are degree-0 SH colour coefficients. Splats with
+//! view-dependent colour also carry the nine degree-1 coefficients `f_rest_0..8` after
+//! `f_dc_2`, in the 3DGS order (channel-major: `f_rest_{3 c + j}` is basis `j` of channel `c`).
 //!
 //! This crate does not depend on the rasterizer: [`GaussianPlyData`] is a plain structure of
 //! arrays that `sixdope-splat` users convert to and from their model. Reading accepts the
-//! properties in any order, `float` or `double`, and ignores extra properties (e.g. 3DGS
-//! `f_rest_*` or `scale_2`); a missing property or a non-finite value is an error naming it.
+//! properties in any order, `float` or `double`, and ignores extra properties (e.g.
+//! `scale_2`); of a 3DGS file's `f_rest_*` of degree 2 or 3 (24 or 45 of them) it keeps the
+//! degree-1 part. A missing property or a non-finite value is an error naming it.
 
 use std::path::Path;
 
@@ -20,6 +23,9 @@ pub const PROPERTIES: [&str; 16] = [
     "rot_0", "rot_1", "rot_2", "rot_3",
 ];
 
+/// Index of `f_dc_2` in [`PROPERTIES`]: the `f_rest_*` follow it.
+const F_DC_2: usize = 8;
+
 /// Splats as stored in the file (one entry per splat in every array).
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct GaussianPlyData {
@@ -29,6 +35,9 @@ pub struct GaussianPlyData {
     pub normals: Vec<[f32; 3]>,
     /// Degree-0 SH coefficients `f_dc_0..2`.
     pub f_dc: Vec<[f32; 3]>,
+    /// Degree-1 SH coefficients `f_rest_0..8` (channel-major, as 3DGS stores them), or empty
+    /// for view-independent colours (then no `f_rest_*` is written).
+    pub f_rest: Vec<[f32; 9]>,
     /// Opacity logits.
     pub opacity: Vec<f32>,
     /// Log scales `scale_0 scale_1` (metres before the log).
@@ -61,6 +70,12 @@ impl GaussianPlyData {
             if len != n {
                 return Err(format!("{name} has {len} entries but positions has {n}"));
             }
+        }
+        if !self.f_rest.is_empty() && self.f_rest.len() != n {
+            return Err(format!(
+                "f_rest has {} entries but positions has {n} (it must be empty or match)",
+                self.f_rest.len()
+            ));
         }
         Ok(())
     }
@@ -98,17 +113,28 @@ impl GaussianPlyData {
 /// Encodes splats as a binary little-endian PLY file (header plus float32 records).
 pub fn encode_gaussian_ply(data: &GaussianPlyData) -> Result<Vec<u8>, String> {
     data.check_lengths()?;
-    let mut out = Vec::with_capacity(400 + data.len() * 64);
+    let sh1 = !data.f_rest.is_empty();
+    let mut out = Vec::with_capacity(600 + data.len() * 100);
     out.extend_from_slice(b"ply\nformat binary_little_endian 1.0\n");
     out.extend_from_slice(b"comment sixdope 2D Gaussian splats (2DGS layout)\n");
     out.extend_from_slice(format!("element vertex {}\n", data.len()).as_bytes());
-    for p in PROPERTIES {
+    for (k, p) in PROPERTIES.iter().enumerate() {
         out.extend_from_slice(format!("property float {p}\n").as_bytes());
+        if sh1 && k == F_DC_2 {
+            for j in 0..9 {
+                out.extend_from_slice(format!("property float f_rest_{j}\n").as_bytes());
+            }
+        }
     }
     out.extend_from_slice(b"end_header\n");
     for i in 0..data.len() {
-        for v in data.row(i) {
+        for (k, v) in data.row(i).into_iter().enumerate() {
             out.extend_from_slice(&v.to_le_bytes());
+            if sh1 && k == F_DC_2 {
+                for r in data.f_rest[i] {
+                    out.extend_from_slice(&r.to_le_bytes());
+                }
+            }
         }
     }
     Ok(out)
@@ -177,6 +203,38 @@ pub fn decode_gaussian_ply(bytes: &[u8]) -> Result<GaussianPlyData, String> {
         }
         offsets.push(found.ok_or_else(|| format!("missing vertex property `{want}`"))?);
     }
+    // Degree-1 SH: f_rest_{c K + j}, j < 3, of the K coefficients per channel present.
+    let offset_of = |want: &str| -> Option<(usize, Scalar)> {
+        let mut off = 0;
+        for (name, ty) in &props {
+            if name == want {
+                return Some((off, *ty));
+            }
+            off += ty.size();
+        }
+        None
+    };
+    let n_rest = props
+        .iter()
+        .filter(|(name, _)| name.starts_with("f_rest_"))
+        .count();
+    let mut rest_offsets = Vec::new();
+    if n_rest > 0 {
+        if !matches!(n_rest, 9 | 24 | 45) {
+            return Err(format!(
+                "{n_rest} `f_rest_*` properties: SH of degree 1, 2 or 3 have 9, 24 or 45"
+            ));
+        }
+        let per_channel = n_rest / 3;
+        for c in 0..3 {
+            for j in 0..3 {
+                let name = format!("f_rest_{}", c * per_channel + j);
+                let o =
+                    offset_of(&name).ok_or_else(|| format!("missing vertex property `{name}`"))?;
+                rest_offsets.push((name, o));
+            }
+        }
+    }
     let stride: usize = props.iter().map(|(_, t)| t.size()).sum();
     let need = n.checked_mul(stride).ok_or("vertex count too large")?;
     if bytes.len() - body < need {
@@ -192,6 +250,7 @@ pub fn decode_gaussian_ply(bytes: &[u8]) -> Result<GaussianPlyData, String> {
         positions: Vec::with_capacity(n),
         normals: Vec::with_capacity(n),
         f_dc: Vec::with_capacity(n),
+        f_rest: Vec::with_capacity(if rest_offsets.is_empty() { 0 } else { n }),
         opacity: Vec::with_capacity(n),
         scales: Vec::with_capacity(n),
         rotations: Vec::with_capacity(n),
@@ -214,6 +273,17 @@ pub fn decode_gaussian_ply(bytes: &[u8]) -> Result<GaussianPlyData, String> {
         out.opacity.push(v[9]);
         out.scales.push([v[10], v[11]]);
         out.rotations.push([v[12], v[13], v[14], v[15]]);
+        if !rest_offsets.is_empty() {
+            let mut r = [0f32; 9];
+            for (k, (name, (off, ty))) in rest_offsets.iter().enumerate() {
+                let x = read(rec, *off, *ty) as f32;
+                if !x.is_finite() {
+                    return Err(format!("vertex {i}: property `{name}` is not finite ({x})"));
+                }
+                r[k] = x;
+            }
+            out.f_rest.push(r);
+        }
     }
     Ok(out)
 }
@@ -293,7 +363,7 @@ mod tests {
     #[test]
     fn accepts_other_orders_doubles_and_extra_properties() {
         let mut props: Vec<&str> = PROPERTIES.iter().rev().copied().collect();
-        props.insert(3, "f_rest_0");
+        props.insert(3, "label");
         props.insert(0, "double scale_2");
         props[1] = "double rot_3";
         let row: Vec<f64> = (0..props.len()).map(|i| i as f64 * 0.5).collect();
@@ -308,6 +378,52 @@ mod tests {
         assert_eq!(d.scales[0], [val("scale_0"), val("scale_1")]);
         assert_eq!(d.positions[0][0], val("x"));
         assert_eq!(d.opacity[0], val("opacity"));
+    }
+
+    #[test]
+    fn degree_one_sh_round_trip_and_higher_degrees_keep_degree_one() {
+        let mut d = sample(4);
+        d.f_rest = (0..4)
+            .map(|i| std::array::from_fn(|k| (i * 9 + k) as f32 * 0.01 - 0.1))
+            .collect();
+        let b = encode_gaussian_ply(&d).unwrap();
+        let text = String::from_utf8_lossy(&b[..b.len().min(900)]);
+        assert!(text.contains("f_dc_2\nproperty float f_rest_0\n"), "{text}");
+        assert!(
+            text.contains("f_rest_8\nproperty float opacity\n"),
+            "{text}"
+        );
+        assert_eq!(decode_gaussian_ply(&b).unwrap(), d);
+        // A degree-3 3DGS file: 15 coefficients per channel, degree 1 is the first 3 of each.
+        let mut props: Vec<String> = PROPERTIES.iter().map(|p| p.to_string()).collect();
+        props.extend((0..45).map(|j| format!("f_rest_{j}")));
+        let names: Vec<&str> = props.iter().map(|p| p.as_str()).collect();
+        let row: Vec<f64> = (0..names.len()).map(|i| i as f64).collect();
+        let d3 = decode_gaussian_ply(&custom(&names, std::slice::from_ref(&row))).unwrap();
+        let at = |j: usize| (16 + j) as f32;
+        assert_eq!(
+            d3.f_rest[0],
+            [
+                at(0),
+                at(1),
+                at(2),
+                at(15),
+                at(16),
+                at(17),
+                at(30),
+                at(31),
+                at(32)
+            ]
+        );
+        // A count that is no SH layout, a non-finite coefficient, a length mismatch.
+        let e = decode_gaussian_ply(&custom(&names[..21], &[vec![0.0; 21]])).unwrap_err();
+        assert!(e.contains("5 `f_rest_*`"), "{e}");
+        let mut bad = row.clone();
+        bad[16 + 15] = f64::NAN;
+        let e = decode_gaussian_ply(&custom(&names, &[bad])).unwrap_err();
+        assert!(e.contains("`f_rest_15`"), "{e}");
+        d.f_rest.pop();
+        assert!(encode_gaussian_ply(&d).unwrap_err().contains("f_rest"));
     }
 
     #[test]

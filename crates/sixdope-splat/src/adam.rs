@@ -129,8 +129,10 @@ pub struct LearningRates {
     pub log_scales: f64,
     /// Opacity logits.
     pub opacity_logits: f64,
-    /// SH colour coefficients.
+    /// Degree-0 SH colour coefficients.
     pub f_dc: f64,
+    /// Degree-1 SH colour coefficients (0 keeps a model's colours view-independent).
+    pub f_rest: f64,
 }
 
 impl Default for LearningRates {
@@ -142,6 +144,7 @@ impl Default for LearningRates {
             log_scales: 5e-3,
             opacity_logits: 5e-2,
             f_dc: 2.5e-3,
+            f_rest: 2.5e-3 / 20.0,
         }
     }
 }
@@ -156,6 +159,7 @@ pub struct SplatAdam {
     log_scales: Adam,
     opacity_logits: Adam,
     f_dc: Adam,
+    f_rest: Adam,
 }
 
 impl SplatAdam {
@@ -168,6 +172,7 @@ impl SplatAdam {
             log_scales: Adam::new(2 * n, config),
             opacity_logits: Adam::new(n, config),
             f_dc: Adam::new(3 * n, config),
+            f_rest: Adam::new(9 * n, config),
         }
     }
 
@@ -206,6 +211,11 @@ impl SplatAdam {
             grads.f_dc.as_flattened(),
             self.lr.f_dc,
         )?;
+        self.f_rest.step(
+            model.f_rest.as_flattened_mut(),
+            grads.f_rest.as_flattened(),
+            self.lr.f_rest,
+        )?;
         Ok(())
     }
 
@@ -216,6 +226,7 @@ impl SplatAdam {
         self.log_scales.remap(origins, 2);
         self.opacity_logits.remap(origins, 1);
         self.f_dc.remap(origins, 3);
+        self.f_rest.remap(origins, 9);
     }
 
     /// Number of splats the state is for.

@@ -16,6 +16,12 @@
 //! `alpha = min(0.99, o G)` (skipped below 1/255), composited front to back by centre depth,
 //! stopping before the splat that would take the transmittance below `1e-4`.
 //!
+//! A splat's colour is spherical harmonics of degree 0 or 1 evaluated once per splat and view
+//! (as 3DGS does) at the unit direction `d` from the camera centre to the splat centre, world
+//! frame: `max(0, 0.5 + SH_C0 f_dc + SH_C1 (-d_y f_1 + d_z f_2 - d_x f_3))` per channel
+//! ([`SplatModel::f_rest`]; all zero gives a view-independent colour). Degree 1 lets a splat
+//! follow shading that changes with the viewpoint, e.g. a light that moves with the camera.
+//!
 //! # Pixel convention
 //! sixdope's cameras are OpenCV (the centre of pixel `(u, v)` is at continuous `(u, v)`), while
 //! the 2DGS formula samples at `x + 0.5`. [`RenderCamera`] takes OpenCV intrinsics and handles
@@ -97,6 +103,9 @@ pub const MIN_ALPHA: f64 = 1.0 / 255.0;
 pub const MIN_TRANSMITTANCE: f64 = 1e-4;
 /// Degree-0 spherical-harmonic constant: colour = `max(0, 0.5 + SH_C0 * f_dc)`.
 pub const SH_C0: f64 = 0.282_094_79;
+/// Degree-1 spherical-harmonic constant (`sqrt(3 / (4 pi))`): the degree-1 terms of a channel
+/// are `SH_C1 * (-d_y f_1 + d_z f_2 - d_x f_3)` for the unit viewing direction `d`, as in 3DGS.
+pub const SH_C1: f64 = 0.488_602_511_902_919_9;
 
 /// Errors of the rasterizer and its helpers: always bad input, never an internal failure.
 #[derive(Debug, thiserror::Error, PartialEq)]

@@ -1,11 +1,11 @@
 //! The splat model as structure of arrays, in the parametrisation that is optimized (and that the
 //! standard 2DGS PLY layout stores): centre in metres (world/object frame), quaternion
 //! `(w, x, y, z)` (need not be unit: it is normalised when used), log of the two surfel scales
-//! (metres), opacity as a logit, and degree-0 spherical-harmonic colour coefficients.
+//! (metres), opacity as a logit, and spherical-harmonic colour coefficients of degree 0 and 1.
 
 use sixdope_geom::{Mat3, Vec3};
 
-use crate::{SH_C0, SplatError};
+use crate::{SH_C0, SH_C1, SplatError};
 
 /// 2D Gaussian surfels, one entry per splat in each array (all arrays have the same length).
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -21,6 +21,25 @@ pub struct SplatModel {
     pub opacity_logits: Vec<f64>,
     /// Degree-0 SH coefficients (RGB): colour `= max(0, 0.5 + SH_C0 * f_dc)`, in `[0, 1]` units.
     pub f_dc: Vec<[f64; 3]>,
+    /// Degree-1 SH coefficients, in the order of the 3DGS PLY's `f_rest_0..8`: entry `3 c + j`
+    /// is basis function `j` of channel `c` (RGB), the bases being `-SH_C1 d_y`, `SH_C1 d_z`,
+    /// `-SH_C1 d_x` of the unit direction `d` from the camera centre to the splat centre (world
+    /// frame). All zero (as [`SplatModel::push`] makes them) is a view-independent colour.
+    pub f_rest: Vec<[f64; 9]>,
+}
+
+/// Colour of one channel from its SH coefficients at viewing direction `d` (unit, world
+/// frame), before the clamp at zero.
+#[inline]
+pub fn sh_channel(f_dc: f64, f_rest: &[f64], d: &[f64; 3]) -> f64 {
+    0.5 + SH_C0 * f_dc + SH_C1 * (-d[1] * f_rest[0] + d[2] * f_rest[1] - d[0] * f_rest[2])
+}
+
+/// The degree-1 basis `(-SH_C1 d_y, SH_C1 d_z, -SH_C1 d_x)` at unit direction `d`: the
+/// derivative of a channel's colour with respect to its three `f_rest` coefficients.
+#[inline]
+pub fn sh1_basis(d: &[f64; 3]) -> [f64; 3] {
+    [-SH_C1 * d[1], SH_C1 * d[2], -SH_C1 * d[0]]
 }
 
 /// One splat in natural units, for building models by hand (see [`SplatModel::push`]).
@@ -53,6 +72,8 @@ pub struct SplatGrads {
     pub opacity_logits: Vec<f64>,
     /// `dL/d f_dc`.
     pub f_dc: Vec<[f64; 3]>,
+    /// `dL/d f_rest`.
+    pub f_rest: Vec<[f64; 9]>,
     /// `|dL/d pi|`: norm of the gradient with respect to the splat centre moved parallel to the
     /// image plane, in loss per pixel (the "view-space positional gradient" of 3DGS density
     /// control). Zero for splats that were culled.
@@ -68,6 +89,7 @@ impl SplatGrads {
             log_scales: vec![[0.0; 2]; n],
             opacity_logits: vec![0.0; n],
             f_dc: vec![[0.0; 3]; n],
+            f_rest: vec![[0.0; 9]; n],
             mean2d_norm: vec![0.0; n],
         }
     }
@@ -102,6 +124,7 @@ impl SplatGrads {
         add(&mut self.quats, &other.quats);
         add(&mut self.log_scales, &other.log_scales);
         add(&mut self.f_dc, &other.f_dc);
+        add(&mut self.f_rest, &other.f_rest);
         for (x, y) in self.opacity_logits.iter_mut().zip(&other.opacity_logits) {
             *x += y;
         }
@@ -204,7 +227,7 @@ impl SplatModel {
     }
 
     /// Appends a splat given in natural units (scales in metres, opacity and colour in `(0, 1)`);
-    /// colour is stored as the degree-0 SH coefficient that reproduces it.
+    /// colour is stored as the degree-0 SH coefficient that reproduces it (degree 1 zero).
     pub fn push(&mut self, s: Splat) {
         self.means.push(s.mean);
         self.quats.push(s.quat);
@@ -216,6 +239,7 @@ impl SplatModel {
             (s.color[1] - 0.5) / SH_C0,
             (s.color[2] - 0.5) / SH_C0,
         ]);
+        self.f_rest.push([0.0; 9]);
     }
 
     /// Opacity of splat `i` in `(0, 1)`.
@@ -238,7 +262,8 @@ impl SplatModel {
         self.rotation(i).column(2).into_owned()
     }
 
-    /// RGB colour of splat `i` in `[0, 1]` (no upper clamp, as in 2DGS).
+    /// View-independent RGB colour of splat `i` in `[0, 1]` (no upper clamp, as in 2DGS): its
+    /// degree-0 part, the mean over viewing directions (what a mesh's vertex colours use).
     pub fn color(&self, i: usize) -> [f64; 3] {
         let f = self.f_dc[i];
         [
@@ -246,6 +271,18 @@ impl SplatModel {
             (0.5 + SH_C0 * f[1]).max(0.0),
             (0.5 + SH_C0 * f[2]).max(0.0),
         ]
+    }
+
+    /// RGB colour of splat `i` seen along the unit direction `d` (world frame, from the camera
+    /// centre to the splat): degrees 0 and 1, clamped at zero.
+    pub fn color_towards(&self, i: usize, d: &[f64; 3]) -> [f64; 3] {
+        let (dc, rest) = (&self.f_dc[i], &self.f_rest[i]);
+        [0, 1, 2].map(|c| sh_channel(dc[c], &rest[3 * c..3 * c + 3], d).max(0.0))
+    }
+
+    /// `true` when some splat has a non-zero degree-1 coefficient (a view-dependent colour).
+    pub fn has_sh1(&self) -> bool {
+        self.f_rest.iter().any(|f| f.iter().any(|x| *x != 0.0))
     }
 
     /// Checks that all arrays have the same length and hold finite values, and that no
@@ -257,6 +294,7 @@ impl SplatModel {
             ("log_scales", self.log_scales.len()),
             ("opacity_logits", self.opacity_logits.len()),
             ("f_dc", self.f_dc.len()),
+            ("f_rest", self.f_rest.len()),
         ];
         for (name, len) in lens {
             if len != n {
@@ -290,6 +328,7 @@ impl SplatModel {
                 .enumerate(),
         )?;
         check("f_dc", self.f_dc.iter().map(|v| fin(v)).enumerate())?;
+        check("f_rest", self.f_rest.iter().map(|v| fin(v)).enumerate())?;
         for (i, q) in self.quats.iter().enumerate() {
             let n2 = q.iter().map(|x| x * x).sum::<f64>();
             if n2 < 1e-24 {
@@ -317,6 +356,7 @@ impl SplatModel {
             log_scales: indices.iter().map(|&i| self.log_scales[i]).collect(),
             opacity_logits: indices.iter().map(|&i| self.opacity_logits[i]).collect(),
             f_dc: indices.iter().map(|&i| self.f_dc[i]).collect(),
+            f_rest: indices.iter().map(|&i| self.f_rest[i]).collect(),
         }
     }
 
@@ -327,6 +367,7 @@ impl SplatModel {
         self.log_scales.extend_from_slice(&other.log_scales);
         self.opacity_logits.extend_from_slice(&other.opacity_logits);
         self.f_dc.extend_from_slice(&other.f_dc);
+        self.f_rest.extend_from_slice(&other.f_rest);
     }
 }
 
@@ -380,5 +421,8 @@ mod tests {
         let mut bad = m.clone();
         bad.f_dc.push([0.0; 3]);
         assert!(bad.validate().unwrap_err().to_string().contains("f_dc"));
+        let mut bad = m.clone();
+        bad.f_rest[0][4] = f64::INFINITY;
+        assert!(bad.validate().unwrap_err().to_string().contains("f_rest"));
     }
 }

@@ -6,8 +6,8 @@
 use rayon::prelude::*;
 use sixdope_geom::{Mat3, Vec3};
 
-use crate::model::{SplatModel, sigmoid};
-use crate::{MIN_ALPHA, NEAR_PLANE, SH_C0};
+use crate::model::{SplatModel, sh_channel, sh1_basis, sigmoid};
+use crate::{MIN_ALPHA, NEAR_PLANE, SH_C0, SH_C1};
 
 /// A splat as the per-pixel loop needs it.
 #[derive(Debug, Clone, Copy, Default)]
@@ -24,7 +24,7 @@ pub(crate) struct Projected {
     pub opacity: f64,
     /// Pairs with `min(u^2 + v^2, 2 d^2)` above this cannot reach alpha `1/255` (conservative).
     pub m_cut: f64,
-    /// Colour `max(0, 0.5 + SH_C0 f_dc)`.
+    /// Colour in this view, [`SplatModel::color_towards`] the viewing direction.
     pub color: [f64; 3],
     /// Camera-frame unit normal, flipped to face the camera.
     pub normal: [f64; 3],
@@ -71,6 +71,13 @@ pub(crate) fn frame(model: &SplatModel, i: usize, r_cw: &Mat3, t_cw: &Vec3) -> F
         mu_c,
         flip,
     }
+}
+
+/// Unit direction from the camera centre to a splat centre, world frame, from the centre in the
+/// camera frame: `R_cw^T mu_c / |mu_c|` (the SH viewing direction).
+fn view_dir(r_cw: &Mat3, mu_c: &Vec3) -> [f64; 3] {
+    let d = r_cw.transpose() * mu_c / mu_c.norm();
+    [d.x, d.y, d.z]
 }
 
 fn row(m: &Mat3, r: usize) -> [f64; 3] {
@@ -183,7 +190,7 @@ fn project_one(
         mean2d,
         opacity,
         m_cut,
-        color: model.color(i),
+        color: model.color_towards(i, &view_dir(r_cw, &f.mu_c)),
         normal: [nf.x, nf.y, nf.z],
         depth: f.mu_c.z,
         conic,
@@ -276,20 +283,43 @@ pub(crate) fn backward_one(
     out.quats = quat_backward(&model.quats[i], &g_r);
     let o = sigmoid(model.opacity_logits[i]);
     out.opacity_logit = g.opacity * o * (1.0 - o);
-    let fdc = model.f_dc[i];
-    for (c, f) in fdc.iter().enumerate() {
-        out.f_dc[c] = if 0.5 + SH_C0 * f > 0.0 {
-            g.color[c] * SH_C0
-        } else {
-            0.0
-        };
+    // Colour: SH of degrees 0 and 1 at the viewing direction d = R_cw^T mu_c / |mu_c|.
+    let d = view_dir(r_cw, &f.mu_c);
+    let basis = sh1_basis(&d);
+    let (fdc, rest) = (&model.f_dc[i], &model.f_rest[i]);
+    let mut g_d = Vec3::zeros();
+    for c in 0..3 {
+        let rc = &rest[3 * c..3 * c + 3];
+        if sh_channel(fdc[c], rc, &d) <= 0.0 {
+            continue;
+        }
+        let gc = g.color[c];
+        out.f_dc[c] = gc * SH_C0;
+        for (o, b) in out.f_rest[3 * c..3 * c + 3].iter_mut().zip(basis) {
+            *o = gc * b;
+        }
+        g_d += Vec3::new(-rc[2], -rc[0], rc[1]) * (gc * SH_C1);
+    }
+    // d depends on mu - c_w (c_w the camera centre): a camera twist moves c_w by -R_cw^T rho and
+    // leaves d unchanged under phi, so the direction's gradient reaches mu and rho only.
+    let mut g_rho_dir = Vec3::zeros();
+    if g_d != Vec3::zeros() {
+        let r = f.mu_c.norm();
+        let dc = f.mu_c / r;
+        let g_dc = r_cw * g_d;
+        g_rho_dir = (g_dc - dc * dc.dot(&g_dc)) / r;
+        let g_mu_dir = rt * g_rho_dir;
+        for k in 0..3 {
+            out.means[k] += g_mu_dir[k];
+        }
     }
     // Image-plane positional gradient: move mu_c by (z/fx dpx, z/fy dpy, 0).
     let z = f.mu_c.z;
     let gpx = g_mu_c.x * z / k[(0, 0)];
     let gpy = g_mu_c.y * z / k[(1, 1)];
     out.mean2d_norm = (gpx * gpx + gpy * gpy).sqrt();
-    [g_mu_c.x, g_mu_c.y, g_mu_c.z, g_phi.x, g_phi.y, g_phi.z]
+    let g_rho = g_mu_c + g_rho_dir;
+    [g_rho.x, g_rho.y, g_rho.z, g_phi.x, g_phi.y, g_phi.z]
 }
 
 /// Parameter gradients of one splat.
@@ -300,6 +330,7 @@ pub(crate) struct ParamGrad {
     pub log_scales: [f64; 2],
     pub opacity_logit: f64,
     pub f_dc: [f64; 3],
+    pub f_rest: [f64; 9],
     pub mean2d_norm: f64,
 }
 

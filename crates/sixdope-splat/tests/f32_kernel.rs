@@ -61,6 +61,12 @@ fn f32_forward_matches_brute_force_on_random_scenes() {
     for seed in 0..4u64 {
         let cam = common::camera(100, 72, 90.0, seed);
         let model = common::random_scene(&cam, 120, (1.0, 9.0), 100 + seed);
+        // Seeds 2 and 3 with view-dependent (degree-1 SH) colours.
+        let model = if seed >= 2 {
+            common::with_sh1(model, 700 + seed)
+        } else {
+            model
+        };
         let r = CpuBackendF32.forward(&model, &cam).unwrap();
         assert_eq!(r.saved.precision(), Precision::F32);
         let b = common::brute_force(&model, &cam);

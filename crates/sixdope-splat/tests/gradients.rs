@@ -1,5 +1,5 @@
-//! Every analytic gradient (centres, quaternions, log-scales, opacity logits, colours and the
-//! camera twist) against central finite differences, one output at a time.
+//! Every analytic gradient (centres, quaternions, log-scales, opacity logits, SH colours of
+//! degrees 0 and 1, and the camera twist) against central finite differences, one output at a time.
 
 #![allow(clippy::needless_range_loop, clippy::unwrap_used)]
 
@@ -124,6 +124,7 @@ fn check_scene(model: &SplatModel, cam: &RenderCamera, seed: u64) {
             mx(sg.log_scales.as_flattened()),
             mx(&sg.opacity_logits),
             mx(sg.f_dc.as_flattened()),
+            mx(sg.f_rest.as_flattened()),
         ]
         .map(|m| 1e-4 * m);
         // ...and below 1e-6 of the largest of all (e.g. exactly-zero groups, such as the scale
@@ -217,6 +218,22 @@ fn check_scene(model: &SplatModel, cam: &RenderCamera, seed: u64) {
                     &mut t,
                 );
             }
+            for k in 0..9 {
+                let mut f = |d: f64| {
+                    let mut m = model.clone();
+                    m.f_rest[i][k] += d;
+                    eval(&m, cam, &g)
+                };
+                let (n, s) = central(&mut f, 1e-5);
+                compare(
+                    &format!("{which:?} f_rest[{i}][{k}]"),
+                    sg.f_rest[i][k],
+                    n,
+                    s,
+                    floors[5],
+                    &mut t,
+                );
+            }
         }
         let cam_floor = (1e-4 * grads.camera.amax()).max(1e-12);
         for k in 0..6 {
@@ -253,6 +270,9 @@ fn gradients_match_finite_differences() {
         let cam = common::camera(40, 34, 40.0, 50 + seed);
         let model = common::random_scene(&cam, 12, (2.0, 7.0), 500 + seed);
         check_scene(&model, &cam, seed);
+        // View-dependent colours: degree-1 SH reach the centres and the camera translation.
+        let model = common::with_sh1(model, 600 + seed);
+        check_scene(&model, &cam, seed + 20);
     }
 }
 

@@ -26,7 +26,8 @@
 //! round after every N keyframes, then the final round; prints each keyframe's error after the
 //! final one), `--sigma-color F` (`align.sigma_color`, 0: the Gauss-Newton alignment without
 //! colour), `--gain-radius N` (`align.gain_radius`: the colour residual's local gain, robust
-//! to view-dependent shading; 0 off), `--freeze` (no pose moves at all: no pose learning
+//! to view-dependent shading; 0 off), `--sh-degree N` (the splats' SH colour degree, 0 or
+//! 1), `--lr-rest F` (its learning rate, `lr.f_rest`), `--freeze` (no pose moves at all: no pose learning
 //! rates, registration, alignment or refinement; what the splats alone make of the start poses), `--bias` (after the last
 //! round, the model's signed depth offset at the true poses against the noise-free depth:
 //! medians of `depth / alpha` and of the median depth, positive behind the surface).
@@ -95,6 +96,12 @@
 //! hooks: colour not moving the splat centres at all (2.71 mm, z -0.53, model 0.34 mm in
 //! front), or not along the viewing ray (2.40 mm, model +1.04 mm: the offset does not come from
 //! there); median depth in the alignment and in the depth loss with the gain (2.07 mm, z -1.36).
+//!
+//! Degree-1 SH colour (`--sh-degree 1`, 2026-12-20, one run each, `--batch 5 --seeds 1`): the
+//! tomato-soup can from exact poses 3.26 -> 2.50 deg (`lr.f_rest` 2.5e-3, the default; 3.53 at
+//! 5e-4, 2.69 at 1e-2); from the tracker's poses (3.57 deg at the start) 4.69 -> 3.77 deg, with
+//! `--gain-radius 4` as well 2.37 deg (translation 1.41 -> 1.44 mm). The box from the tracker's
+//! poses (1.48 mm) 2.73 -> 2.55 mm (2.58 with the gain): the drift towards the cameras stays.
 
 use rand::{Rng, SeedableRng};
 use sixdope_geom::{Se3, Vec3, so3};
@@ -185,6 +192,8 @@ fn parse() -> Result<Args, String> {
             "--align-crop" => a.field.align_crop = num(value()?)? as usize,
             "--sigma-color" => a.field.align.sigma_color = num(value()?)?,
             "--gain-radius" => a.field.align.gain_radius = num(value()?)? as usize,
+            "--sh-degree" => a.field.sh_degree = num(value()?)? as u8,
+            "--lr-rest" => a.field.lr.f_rest = num(value()?)?,
             "--bias" => a.bias = true,
             "--freeze" => {
                 let f = &mut a.field;

@@ -60,10 +60,17 @@ pub fn brute_force(model: &SplatModel, camera: &RenderCamera) -> RenderOutput {
         }
         let o = 1.0 / (1.0 + (-model.opacity_logits[i]).exp());
         let f = model.f_dc[i];
+        // Degree-1 SH at the direction from the camera centre to the splat centre.
+        let centre = -(pose.rotation.transpose() * pose.translation);
+        let d = (mu - centre).normalize();
+        let sh1 = |c: usize| {
+            let r = &model.f_rest[i][3 * c..3 * c + 3];
+            0.488_602_511_902_919_9 * (-d.y * r[0] + d.z * r[1] - d.x * r[2])
+        };
         let c = [
-            (0.5 + 0.28209479 * f[0]).max(0.0),
-            (0.5 + 0.28209479 * f[1]).max(0.0),
-            (0.5 + 0.28209479 * f[2]).max(0.0),
+            (0.5 + 0.28209479 * f[0] + sh1(0)).max(0.0),
+            (0.5 + 0.28209479 * f[1] + sh1(1)).max(0.0),
+            (0.5 + 0.28209479 * f[2] + sh1(2)).max(0.0),
         ];
         splats.push((
             mu_c.z,
@@ -236,6 +243,17 @@ pub fn camera(width: usize, height: usize, f: f64, seed: u64) -> RenderCamera {
         r.random_range(-0.05..0.05),
     );
     RenderCamera::new(k, Se3::exp(&xi)).unwrap()
+}
+
+/// Gives every splat random degree-1 SH coefficients in `[-0.6, 0.6]` (a view-dependent colour).
+pub fn with_sh1(mut m: SplatModel, seed: u64) -> SplatModel {
+    let mut r = rng(seed);
+    for f in &mut m.f_rest {
+        for x in f.iter_mut() {
+            *x = r.random_range(-0.6..0.6);
+        }
+    }
+    m
 }
 
 /// Random splats in front of `camera` (frustum at depths 0.4-1.0 m) plus the special cases:

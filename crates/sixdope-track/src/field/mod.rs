@@ -160,8 +160,19 @@ pub struct FieldConfig {
     /// while the model is built view by view (it settles before the next view is registered
     /// against it).
     pub settle_iterations: usize,
-    /// Splat learning rates (means in metres per step).
+    /// Splat learning rates (means in metres per step); `f_rest` is used only with
+    /// [`Self::sh_degree`] 1.
     pub lr: sixdope_splat::LearningRates,
+    /// Degree of the splats' spherical-harmonic colour: 0 (one colour per splat, the default)
+    /// or 1 (colour linear in the viewing direction, which can follow shading that changes
+    /// with the viewpoint, e.g. under a light that moves with the camera). Degree 1 is not the
+    /// default: on the synthetic bench (`sixdope bench bench/synthetic.toml --sh-degree 1`,
+    /// one run each, 2026-12-20) it gave mean ADD 95.71 asynchronous (degree 0: 95.59) and
+    /// 95.72 synchronous (95.71), the tomato-soup can's rotation about its axis improving, but
+    /// synchronously the box's mesh grew surfaces inside the object (Chamfer distance 0.15-0.16
+    /// cm with degree 0, 0.49 and 0.61 in two runs with degree 1; renders from the side its keyframes saw least show depth inside the
+    /// box on 15-18 % of the pixels against 2-7 %).
+    pub sh_degree: u8,
     /// Pose learning rate of the translation part, metres per step (0 freezes the poses).
     pub pose_lr_translation: f64,
     /// Pose learning rate of the rotation part, radians per step.
@@ -232,6 +243,18 @@ pub struct FieldConfig {
     pub seed: u64,
 }
 
+impl FieldConfig {
+    /// The splat learning rates as used: [`Self::lr`] with the degree-1 SH frozen (at zero, as
+    /// initialised) unless [`Self::sh_degree`] is 1.
+    pub fn splat_lr(&self) -> sixdope_splat::LearningRates {
+        let mut lr = self.lr;
+        if self.sh_degree < 1 {
+            lr.f_rest = 0.0;
+        }
+        lr
+    }
+}
+
 impl Default for FieldConfig {
     fn default() -> Self {
         Self {
@@ -263,7 +286,9 @@ impl Default for FieldConfig {
                 log_scales: 5e-3,
                 opacity_logits: 5e-2,
                 f_dc: 1e-2,
+                f_rest: 2.5e-3,
             },
+            sh_degree: 0,
             pose_lr_translation: 1e-3,
             pose_lr_rotation: 4e-3,
             loss: LossWeights::default(),
@@ -680,8 +705,9 @@ pub fn surface_depth(r: &RenderOutput, min_alpha: f64) -> Image<f32> {
 /// [`surface_depth`] keeps the expected one.
 pub const SURFACE_DEPTH_AGREEMENT_M: f64 = 0.003;
 
-/// Splats as `sixdope_io::gaussian_ply` data (same parametrisation: logits, log-scales, SH DC,
-/// quaternions `(w, x, y, z)`; normals are the surfel normals).
+/// Splats as `sixdope_io::gaussian_ply` data (same parametrisation: logits, log-scales, SH
+/// coefficients, quaternions `(w, x, y, z)`; normals are the surfel normals). The degree-1 SH
+/// (`f_rest_*`) are written only when some splat has a non-zero one.
 pub fn export_ply(model: &SplatModel) -> sixdope_io::gaussian_ply::GaussianPlyData {
     let f3 = |v: &[f64; 3]| [v[0] as f32, v[1] as f32, v[2] as f32];
     sixdope_io::gaussian_ply::GaussianPlyData {
@@ -693,6 +719,11 @@ pub fn export_ply(model: &SplatModel) -> sixdope_io::gaussian_ply::GaussianPlyDa
             })
             .collect(),
         f_dc: model.f_dc.iter().map(f3).collect(),
+        f_rest: if model.has_sh1() {
+            model.f_rest.iter().map(|f| f.map(|x| x as f32)).collect()
+        } else {
+            Vec::new()
+        },
         opacity: model.opacity_logits.iter().map(|&o| o as f32).collect(),
         scales: model
             .log_scales

@@ -66,7 +66,8 @@ fn render(gaussians: &Path, camera: &Path, out: &Path) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Converts the file's float32 arrays to the rasterizer's model (same parametrisation).
+/// Converts the file's float32 arrays to the rasterizer's model (same parametrisation; a file
+/// without `f_rest_*` gives view-independent colours).
 pub fn model_from_ply(d: &GaussianPlyData) -> SplatModel {
     let f3 = |v: &[f32; 3]| [v[0] as f64, v[1] as f64, v[2] as f64];
     SplatModel {
@@ -83,33 +84,11 @@ pub fn model_from_ply(d: &GaussianPlyData) -> SplatModel {
             .collect(),
         opacity_logits: d.opacity.iter().map(|o| *o as f64).collect(),
         f_dc: d.f_dc.iter().map(f3).collect(),
-    }
-}
-
-/// Converts a model to the file layout (normals are the surfels' world normals).
-#[cfg(test)]
-pub fn model_to_ply(m: &SplatModel) -> GaussianPlyData {
-    let f3 = |v: &[f64; 3]| [v[0] as f32, v[1] as f32, v[2] as f32];
-    GaussianPlyData {
-        positions: m.means.iter().map(f3).collect(),
-        normals: (0..m.len())
-            .map(|i| {
-                let n = m.normal(i);
-                [n.x as f32, n.y as f32, n.z as f32]
-            })
-            .collect(),
-        f_dc: m.f_dc.iter().map(f3).collect(),
-        opacity: m.opacity_logits.iter().map(|o| *o as f32).collect(),
-        scales: m
-            .log_scales
-            .iter()
-            .map(|s| [s[0] as f32, s[1] as f32])
-            .collect(),
-        rotations: m
-            .quats
-            .iter()
-            .map(|q| [q[0] as f32, q[1] as f32, q[2] as f32, q[3] as f32])
-            .collect(),
+        f_rest: if d.f_rest.is_empty() {
+            vec![[0.0; 9]; d.len()]
+        } else {
+            d.f_rest.iter().map(|f| f.map(f64::from)).collect()
+        },
     }
 }
 
@@ -329,11 +308,14 @@ mod tests {
     fn render_writes_npy_and_png() {
         let dir = tempfile::tempdir().unwrap();
         let ply = dir.path().join("s.ply");
-        let m = scene();
-        write_gaussian_ply(&ply, &model_to_ply(&m)).unwrap();
-        // PLY round trip keeps the model to float32 precision.
+        let mut m = scene();
+        m.f_rest[3][4] = 0.25;
+        write_gaussian_ply(&ply, &sixdope_track::field::export_ply(&m)).unwrap();
+        // PLY round trip keeps the model to float32 precision, degree-1 SH included.
         let back = model_from_ply(&read_gaussian_ply(&ply).unwrap());
         assert!((back.means[3][0] - m.means[3][0]).abs() < 1e-7);
+        assert_eq!(back.f_rest[3][4], 0.25);
+        assert_eq!(back.f_rest[2], [0.0; 9]);
         let cam = dir.path().join("cam.json");
         std::fs::write(&cam, CAM).unwrap();
         let out = dir.path().join("out");

@@ -246,6 +246,11 @@ pub struct FieldArgs {
     /// only the surface the field rendered.
     #[arg(long)]
     pub open_mesh: bool,
+    /// Degree of the splats' spherical-harmonic colour, 0 or 1 (default 0). Degree 1 lets each
+    /// splat's colour change with the viewing direction (shading under a light that moves with
+    /// the camera); `gaussians.ply` then carries `f_rest_0..8`.
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u8).range(0..=1))]
+    pub sh_degree: Option<u8>,
 }
 
 /// `--field-duty`: a number in (0, 1].
@@ -268,6 +273,7 @@ impl FieldArgs {
             config: FieldConfig {
                 keyframe_selection: !self.no_kf_selection,
                 vanilla_pruning: self.vanilla_pruning,
+                sh_degree: self.sh_degree.unwrap_or(FieldConfig::default().sh_degree),
                 ..FieldConfig::default()
             },
             worker: WorkerConfig {
