@@ -131,7 +131,7 @@ pub struct LearningRates {
     pub opacity_logits: f64,
     /// Degree-0 SH colour coefficients.
     pub f_dc: f64,
-    /// Degree-1 SH colour coefficients (0 keeps a model's colours view-independent).
+    /// Degree-1 SH colour coefficients (used only for a model of degree 1; 0 freezes them).
     pub f_rest: f64,
 }
 
@@ -172,7 +172,7 @@ impl SplatAdam {
             log_scales: Adam::new(2 * n, config),
             opacity_logits: Adam::new(n, config),
             f_dc: Adam::new(3 * n, config),
-            f_rest: Adam::new(9 * n, config),
+            f_rest: Adam::new(0, config),
         }
     }
 
@@ -211,11 +211,23 @@ impl SplatAdam {
             grads.f_dc.as_flattened(),
             self.lr.f_dc,
         )?;
-        self.f_rest.step(
-            model.f_rest.as_flattened_mut(),
-            grads.f_rest.as_flattened(),
-            self.lr.f_rest,
-        )?;
+        // Degree 1 only; its state starts with the first step that has the coefficients.
+        if !model.f_rest.is_empty() && self.lr.f_rest > 0.0 {
+            if grads.f_rest.len() != n {
+                return Err(SplatError::BadParameter(format!(
+                    "the model has degree-1 SH but {} of its {n} gradients",
+                    grads.f_rest.len()
+                )));
+            }
+            if self.f_rest.len() != 9 * n {
+                self.f_rest = Adam::new(9 * n, self.f_rest.config);
+            }
+            self.f_rest.step(
+                model.f_rest.as_flattened_mut(),
+                grads.f_rest.as_flattened(),
+                self.lr.f_rest,
+            )?;
+        }
         Ok(())
     }
 
@@ -226,7 +238,9 @@ impl SplatAdam {
         self.log_scales.remap(origins, 2);
         self.opacity_logits.remap(origins, 1);
         self.f_dc.remap(origins, 3);
-        self.f_rest.remap(origins, 9);
+        if !self.f_rest.is_empty() {
+            self.f_rest.remap(origins, 9);
+        }
     }
 
     /// Number of splats the state is for.

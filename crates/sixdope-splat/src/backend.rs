@@ -489,13 +489,12 @@ fn cpu_backward(
         sg.log_scales.par_chunks_mut(CHUNK),
         sg.opacity_logits.par_chunks_mut(CHUNK),
         sg.f_dc.par_chunks_mut(CHUNK),
-        sg.f_rest.par_chunks_mut(CHUNK),
         sg.mean2d_norm.par_chunks_mut(CHUNK),
         slot.par_chunks(CHUNK),
     )
         .into_par_iter()
         .for_each(
-            |(means, quats, log_scales, opacity_logits, f_dc, f_rest, mean2d_norm, slots)| {
+            |(means, quats, log_scales, opacity_logits, f_dc, mean2d_norm, slots)| {
                 for (i, &j) in slots.iter().enumerate() {
                     let Some((pg, _)) = results.get(j as usize) else {
                         continue;
@@ -505,11 +504,23 @@ fn cpu_backward(
                     log_scales[i] = pg.log_scales;
                     opacity_logits[i] = pg.opacity_logit;
                     f_dc[i] = pg.f_dc;
-                    f_rest[i] = pg.f_rest;
                     mean2d_norm[i] = pg.mean2d_norm;
                 }
             },
         );
+    if !model.f_rest.is_empty() {
+        sg.f_rest = vec![[0.0; 9]; model.len()];
+        sg.f_rest
+            .par_chunks_mut(CHUNK)
+            .zip(slot.par_chunks(CHUNK))
+            .for_each(|(f_rest, slots)| {
+                for (i, &j) in slots.iter().enumerate() {
+                    if let Some((pg, _)) = results.get(j as usize) {
+                        f_rest[i] = pg.f_rest;
+                    }
+                }
+            });
+    }
     Ok(Gradients {
         splats: sg,
         camera: cam,

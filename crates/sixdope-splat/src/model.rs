@@ -24,7 +24,9 @@ pub struct SplatModel {
     /// Degree-1 SH coefficients, in the order of the 3DGS PLY's `f_rest_0..8`: entry `3 c + j`
     /// is basis function `j` of channel `c` (RGB), the bases being `-SH_C1 d_y`, `SH_C1 d_z`,
     /// `-SH_C1 d_x` of the unit direction `d` from the camera centre to the splat centre (world
-    /// frame). All zero (as [`SplatModel::push`] makes them) is a view-independent colour.
+    /// frame). Empty for a model of degree 0 (view-independent colour, what
+    /// [`SplatModel::push`] builds; nothing of degree 1 is computed then), else one entry per
+    /// splat (see [`SplatModel::set_sh_degree`]).
     pub f_rest: Vec<[f64; 9]>,
 }
 
@@ -72,7 +74,7 @@ pub struct SplatGrads {
     pub opacity_logits: Vec<f64>,
     /// `dL/d f_dc`.
     pub f_dc: Vec<[f64; 3]>,
-    /// `dL/d f_rest`.
+    /// `dL/d f_rest` (empty for a model of degree 0).
     pub f_rest: Vec<[f64; 9]>,
     /// `|dL/d pi|`: norm of the gradient with respect to the splat centre moved parallel to the
     /// image plane, in loss per pixel (the "view-space positional gradient" of 3DGS density
@@ -81,7 +83,8 @@ pub struct SplatGrads {
 }
 
 impl SplatGrads {
-    /// All-zero gradients for `n` splats.
+    /// All-zero gradients for `n` splats of degree 0 (`f_rest` empty; [`Self::accumulate`]
+    /// takes degree-1 gradients into it as they come).
     pub fn zeros(n: usize) -> Self {
         Self {
             means: vec![[0.0; 3]; n],
@@ -89,7 +92,7 @@ impl SplatGrads {
             log_scales: vec![[0.0; 2]; n],
             opacity_logits: vec![0.0; n],
             f_dc: vec![[0.0; 3]; n],
-            f_rest: vec![[0.0; 9]; n],
+            f_rest: Vec::new(),
             mean2d_norm: vec![0.0; n],
         }
     }
@@ -124,7 +127,12 @@ impl SplatGrads {
         add(&mut self.quats, &other.quats);
         add(&mut self.log_scales, &other.log_scales);
         add(&mut self.f_dc, &other.f_dc);
-        add(&mut self.f_rest, &other.f_rest);
+        if self.f_rest.is_empty() && !other.f_rest.is_empty() {
+            self.f_rest = vec![[0.0; 9]; self.len()];
+        }
+        if !other.f_rest.is_empty() {
+            add(&mut self.f_rest, &other.f_rest);
+        }
         for (x, y) in self.opacity_logits.iter_mut().zip(&other.opacity_logits) {
             *x += y;
         }
@@ -227,7 +235,8 @@ impl SplatModel {
     }
 
     /// Appends a splat given in natural units (scales in metres, opacity and colour in `(0, 1)`);
-    /// colour is stored as the degree-0 SH coefficient that reproduces it (degree 1 zero).
+    /// colour is stored as the degree-0 SH coefficient that reproduces it (degree-1 ones zero
+    /// in a model of degree 1).
     pub fn push(&mut self, s: Splat) {
         self.means.push(s.mean);
         self.quats.push(s.quat);
@@ -239,7 +248,24 @@ impl SplatModel {
             (s.color[1] - 0.5) / SH_C0,
             (s.color[2] - 0.5) / SH_C0,
         ]);
-        self.f_rest.push([0.0; 9]);
+        if !self.f_rest.is_empty() {
+            self.f_rest.push([0.0; 9]);
+        }
+    }
+
+    /// Degree of the SH colour: 0 (`f_rest` empty) or 1.
+    pub fn sh_degree(&self) -> u8 {
+        u8::from(!self.f_rest.is_empty())
+    }
+
+    /// Sets the SH degree: 1 adds zero degree-1 coefficients to a model of degree 0 (same
+    /// colours), 0 drops them (the colour seen along every direction becomes the mean one).
+    pub fn set_sh_degree(&mut self, degree: u8) {
+        if degree == 0 {
+            self.f_rest.clear();
+        } else if self.f_rest.is_empty() {
+            self.f_rest = vec![[0.0; 9]; self.len()];
+        }
     }
 
     /// Opacity of splat `i` in `(0, 1)`.
@@ -276,13 +302,11 @@ impl SplatModel {
     /// RGB colour of splat `i` seen along the unit direction `d` (world frame, from the camera
     /// centre to the splat): degrees 0 and 1, clamped at zero.
     pub fn color_towards(&self, i: usize, d: &[f64; 3]) -> [f64; 3] {
-        let (dc, rest) = (&self.f_dc[i], &self.f_rest[i]);
+        let Some(rest) = self.f_rest.get(i) else {
+            return self.color(i);
+        };
+        let dc = &self.f_dc[i];
         [0, 1, 2].map(|c| sh_channel(dc[c], &rest[3 * c..3 * c + 3], d).max(0.0))
-    }
-
-    /// `true` when some splat has a non-zero degree-1 coefficient (a view-dependent colour).
-    pub fn has_sh1(&self) -> bool {
-        self.f_rest.iter().any(|f| f.iter().any(|x| *x != 0.0))
     }
 
     /// Checks that all arrays have the same length and hold finite values, and that no
@@ -294,7 +318,6 @@ impl SplatModel {
             ("log_scales", self.log_scales.len()),
             ("opacity_logits", self.opacity_logits.len()),
             ("f_dc", self.f_dc.len()),
-            ("f_rest", self.f_rest.len()),
         ];
         for (name, len) in lens {
             if len != n {
@@ -302,6 +325,12 @@ impl SplatModel {
                     "{name} has {len} entries but means has {n}"
                 )));
             }
+        }
+        if !self.f_rest.is_empty() && self.f_rest.len() != n {
+            return Err(SplatError::BadModel(format!(
+                "f_rest has {} entries but means has {n} (it must be empty or match)",
+                self.f_rest.len()
+            )));
         }
         fn check(name: &str, vals: impl Iterator<Item = (usize, bool)>) -> Result<(), SplatError> {
             for (i, ok) in vals {
@@ -356,18 +385,30 @@ impl SplatModel {
             log_scales: indices.iter().map(|&i| self.log_scales[i]).collect(),
             opacity_logits: indices.iter().map(|&i| self.opacity_logits[i]).collect(),
             f_dc: indices.iter().map(|&i| self.f_dc[i]).collect(),
-            f_rest: indices.iter().map(|&i| self.f_rest[i]).collect(),
+            f_rest: if self.f_rest.is_empty() {
+                Vec::new()
+            } else {
+                indices.iter().map(|&i| self.f_rest[i]).collect()
+            },
         }
     }
 
-    /// Appends all splats of `other`.
+    /// Appends all splats of `other` (the result has the higher of the two SH degrees).
     pub fn extend(&mut self, other: &SplatModel) {
+        let degree = self.sh_degree().max(other.sh_degree());
+        self.set_sh_degree(degree);
         self.means.extend_from_slice(&other.means);
         self.quats.extend_from_slice(&other.quats);
         self.log_scales.extend_from_slice(&other.log_scales);
         self.opacity_logits.extend_from_slice(&other.opacity_logits);
         self.f_dc.extend_from_slice(&other.f_dc);
-        self.f_rest.extend_from_slice(&other.f_rest);
+        if degree > 0 {
+            if other.f_rest.is_empty() {
+                self.f_rest.resize(self.means.len(), [0.0; 9]);
+            } else {
+                self.f_rest.extend_from_slice(&other.f_rest);
+            }
+        }
     }
 }
 
@@ -422,7 +463,50 @@ mod tests {
         bad.f_dc.push([0.0; 3]);
         assert!(bad.validate().unwrap_err().to_string().contains("f_dc"));
         let mut bad = m.clone();
+        bad.set_sh_degree(1);
         bad.f_rest[0][4] = f64::INFINITY;
         assert!(bad.validate().unwrap_err().to_string().contains("f_rest"));
+        bad.f_rest.push([0.0; 9]);
+        assert!(bad.validate().unwrap_err().to_string().contains("f_rest"));
+    }
+
+    #[test]
+    fn sh_degree_follows_f_rest_through_push_select_and_extend() {
+        let s = Splat {
+            mean: [0.0; 3],
+            quat: [1.0, 0.0, 0.0, 0.0],
+            scales: [0.01, 0.02],
+            opacity: 0.7,
+            color: [0.2, 0.5, 0.9],
+        };
+        let mut a = SplatModel::new();
+        a.push(s);
+        assert_eq!((a.sh_degree(), a.f_rest.len()), (0, 0));
+        let mut b = a.clone();
+        b.set_sh_degree(1);
+        b.push(s);
+        b.f_rest[1][0] = -0.5;
+        assert_eq!(
+            b.f_rest,
+            vec![[0.0; 9], [-0.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]]
+        );
+        // Same colour along any direction while the degree-1 part is zero.
+        let d = [0.6, 0.0, 0.8];
+        assert_eq!(b.color_towards(0, &d), a.color(0));
+        // Red along +y: 0.2 - SH_C1 * d_y * f_rest_0; the other channels keep their colour.
+        let c1 = b.color_towards(1, &[0.0, 1.0, 0.0]);
+        assert!((c1[0] - (0.2 + SH_C1 * 0.5)).abs() < 1e-12 && (c1[2] - 0.9).abs() < 1e-12);
+        assert_eq!(b.select(&[1, 1]).f_rest.len(), 2);
+        assert!(a.select(&[0]).f_rest.is_empty());
+        let mut c = a.clone();
+        c.extend(&b);
+        assert_eq!(c.sh_degree(), 1);
+        assert_eq!(c.f_rest.len(), 3);
+        assert_eq!(c.f_rest[2], b.f_rest[1]);
+        b.extend(&a);
+        assert_eq!(b.f_rest.len(), 3);
+        assert!(b.validate().is_ok() && c.validate().is_ok());
+        b.set_sh_degree(0);
+        assert!(b.f_rest.is_empty());
     }
 }

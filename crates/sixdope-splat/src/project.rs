@@ -190,7 +190,11 @@ fn project_one(
         mean2d,
         opacity,
         m_cut,
-        color: model.color_towards(i, &view_dir(r_cw, &f.mu_c)),
+        color: if model.f_rest.is_empty() {
+            model.color(i)
+        } else {
+            model.color_towards(i, &view_dir(r_cw, &f.mu_c))
+        },
         normal: [nf.x, nf.y, nf.z],
         depth: f.mu_c.z,
         conic,
@@ -283,10 +287,24 @@ pub(crate) fn backward_one(
     out.quats = quat_backward(&model.quats[i], &g_r);
     let o = sigmoid(model.opacity_logits[i]);
     out.opacity_logit = g.opacity * o * (1.0 - o);
-    // Colour: SH of degrees 0 and 1 at the viewing direction d = R_cw^T mu_c / |mu_c|.
+    // Image-plane positional gradient: move mu_c by (z/fx dpx, z/fy dpy, 0).
+    let z = f.mu_c.z;
+    let gpx = g_mu_c.x * z / k[(0, 0)];
+    let gpy = g_mu_c.y * z / k[(1, 1)];
+    out.mean2d_norm = (gpx * gpx + gpy * gpy).sqrt();
+    let fdc = &model.f_dc[i];
+    let Some(rest) = model.f_rest.get(i) else {
+        // Degree 0.
+        for (c, f) in fdc.iter().enumerate() {
+            if 0.5 + SH_C0 * f > 0.0 {
+                out.f_dc[c] = g.color[c] * SH_C0;
+            }
+        }
+        return [g_mu_c.x, g_mu_c.y, g_mu_c.z, g_phi.x, g_phi.y, g_phi.z];
+    };
+    // Degree 1: SH at the viewing direction d = R_cw^T mu_c / |mu_c|.
     let d = view_dir(r_cw, &f.mu_c);
     let basis = sh1_basis(&d);
-    let (fdc, rest) = (&model.f_dc[i], &model.f_rest[i]);
     let mut g_d = Vec3::zeros();
     for c in 0..3 {
         let rc = &rest[3 * c..3 * c + 3];
@@ -313,11 +331,6 @@ pub(crate) fn backward_one(
             out.means[k] += g_mu_dir[k];
         }
     }
-    // Image-plane positional gradient: move mu_c by (z/fx dpx, z/fy dpy, 0).
-    let z = f.mu_c.z;
-    let gpx = g_mu_c.x * z / k[(0, 0)];
-    let gpy = g_mu_c.y * z / k[(1, 1)];
-    out.mean2d_norm = (gpx * gpx + gpy * gpy).sqrt();
     let g_rho = g_mu_c + g_rho_dir;
     [g_rho.x, g_rho.y, g_rho.z, g_phi.x, g_phi.y, g_phi.z]
 }

@@ -218,7 +218,7 @@ fn check_scene(model: &SplatModel, cam: &RenderCamera, seed: u64) {
                     &mut t,
                 );
             }
-            for k in 0..9 {
+            for k in 0..if model.f_rest.is_empty() { 0 } else { 9 } {
                 let mut f = |d: f64| {
                     let mut m = model.clone();
                     m.f_rest[i][k] += d;

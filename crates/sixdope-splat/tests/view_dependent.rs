@@ -30,6 +30,7 @@ fn fit(lr_rest: f64, steps: usize) -> f64 {
         opacity: 0.99,
         color: [0.5; 3],
     });
+    m.set_sh_degree(1);
     let views = [(view(0.5), [0.9, 0.4, 0.2]), (view(-0.5), [0.3, 0.4, 0.8])];
     let lr = LearningRates {
         means: 0.0,

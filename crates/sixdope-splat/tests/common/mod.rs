@@ -64,7 +64,10 @@ pub fn brute_force(model: &SplatModel, camera: &RenderCamera) -> RenderOutput {
         let centre = -(pose.rotation.transpose() * pose.translation);
         let d = (mu - centre).normalize();
         let sh1 = |c: usize| {
-            let r = &model.f_rest[i][3 * c..3 * c + 3];
+            let Some(f) = model.f_rest.get(i) else {
+                return 0.0;
+            };
+            let r = &f[3 * c..3 * c + 3];
             0.488_602_511_902_919_9 * (-d.y * r[0] + d.z * r[1] - d.x * r[2])
         };
         let c = [
@@ -248,6 +251,7 @@ pub fn camera(width: usize, height: usize, f: f64, seed: u64) -> RenderCamera {
 /// Gives every splat random degree-1 SH coefficients in `[-0.6, 0.6]` (a view-dependent colour).
 pub fn with_sh1(mut m: SplatModel, seed: u64) -> SplatModel {
     let mut r = rng(seed);
+    m.set_sh_degree(1);
     for f in &mut m.f_rest {
         for x in f.iter_mut() {
             *x = r.random_range(-0.6..0.6);

@@ -196,7 +196,8 @@ fn frame_from_normal(n: &Vec3) -> sixdope_geom::Mat3 {
 
 /// Splats for the points of `cloud` (object frame): one per voxel, scale
 /// [`FieldConfig::init_scale_factor`] times the distance to the nearest other point,
-/// orientation from the depth normal, colour from the pixel.
+/// orientation from the depth normal, colour from the pixel (degree-1 SH zero with
+/// [`FieldConfig::sh_degree`] 1).
 pub(crate) fn splats_from_cloud(cloud: &PointCloud, cfg: &FieldConfig) -> SplatModel {
     let ds = cloud.voxel_downsample(cfg.init_voxel);
     let mut model = SplatModel::new();
@@ -235,6 +236,7 @@ pub(crate) fn splats_from_cloud(cloud: &PointCloud, cfg: &FieldConfig) -> SplatM
             ],
         });
     }
+    model.set_sh_degree(cfg.sh_degree);
     model
 }
 

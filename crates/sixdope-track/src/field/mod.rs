@@ -160,8 +160,8 @@ pub struct FieldConfig {
     /// while the model is built view by view (it settles before the next view is registered
     /// against it).
     pub settle_iterations: usize,
-    /// Splat learning rates (means in metres per step); `f_rest` is used only with
-    /// [`Self::sh_degree`] 1.
+    /// Splat learning rates (means in metres per step; `f_rest` matters only with
+    /// [`Self::sh_degree`] 1).
     pub lr: sixdope_splat::LearningRates,
     /// Degree of the splats' spherical-harmonic colour: 0 (one colour per splat, the default)
     /// or 1 (colour linear in the viewing direction, which can follow shading that changes
@@ -241,18 +241,6 @@ pub struct FieldConfig {
     pub max_pose_change_rotation: f64,
     /// Seed of the view order.
     pub seed: u64,
-}
-
-impl FieldConfig {
-    /// The splat learning rates as used: [`Self::lr`] with the degree-1 SH frozen (at zero, as
-    /// initialised) unless [`Self::sh_degree`] is 1.
-    pub fn splat_lr(&self) -> sixdope_splat::LearningRates {
-        let mut lr = self.lr;
-        if self.sh_degree < 1 {
-            lr.f_rest = 0.0;
-        }
-        lr
-    }
 }
 
 impl Default for FieldConfig {
@@ -719,11 +707,7 @@ pub fn export_ply(model: &SplatModel) -> sixdope_io::gaussian_ply::GaussianPlyDa
             })
             .collect(),
         f_dc: model.f_dc.iter().map(f3).collect(),
-        f_rest: if model.has_sh1() {
-            model.f_rest.iter().map(|f| f.map(|x| x as f32)).collect()
-        } else {
-            Vec::new()
-        },
+        f_rest: model.f_rest.iter().map(|f| f.map(|x| x as f32)).collect(),
         opacity: model.opacity_logits.iter().map(|&o| o as f32).collect(),
         scales: model
             .log_scales

@@ -389,7 +389,7 @@ pub(crate) fn run_round(
     let mut poses: Vec<PoseState> = (0..n_kf)
         .map(|i| PoseState::new(&base[i], &centre))
         .collect();
-    let mut adam = SplatAdam::new(model.len(), cfg.splat_lr(), AdamConfig::default());
+    let mut adam = SplatAdam::new(model.len(), cfg.lr, AdamConfig::default());
     let mut stats = GradStats::new(model.len());
     let mut losses = vec![f64::NAN; n_kf];
     let mut last_flagged = vec![false; n_kf];
@@ -660,7 +660,7 @@ fn settle(
     if cfg.settle_iterations == 0 || known.is_empty() {
         return Ok(());
     }
-    let mut opt = SplatAdam::new(model.len(), cfg.splat_lr(), AdamConfig::default());
+    let mut opt = SplatAdam::new(model.len(), cfg.lr, AdamConfig::default());
     for s in 0..cfg.settle_iterations {
         let i = known[s % known.len()];
         let ev = evaluate(model, &field.keyframes[i], &base[i], &cfg.loss, true)?;

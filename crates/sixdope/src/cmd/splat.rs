@@ -84,11 +84,7 @@ pub fn model_from_ply(d: &GaussianPlyData) -> SplatModel {
             .collect(),
         opacity_logits: d.opacity.iter().map(|o| *o as f64).collect(),
         f_dc: d.f_dc.iter().map(f3).collect(),
-        f_rest: if d.f_rest.is_empty() {
-            vec![[0.0; 9]; d.len()]
-        } else {
-            d.f_rest.iter().map(|f| f.map(f64::from)).collect()
-        },
+        f_rest: d.f_rest.iter().map(|f| f.map(f64::from)).collect(),
     }
 }
 
@@ -309,6 +305,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let ply = dir.path().join("s.ply");
         let mut m = scene();
+        m.set_sh_degree(1);
         m.f_rest[3][4] = 0.25;
         write_gaussian_ply(&ply, &sixdope_track::field::export_ply(&m)).unwrap();
         // PLY round trip keeps the model to float32 precision, degree-1 SH included.
