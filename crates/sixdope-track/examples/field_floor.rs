@@ -102,6 +102,22 @@
 //! 5e-4, 2.69 at 1e-2); from the tracker's poses (3.57 deg at the start) 4.69 -> 3.77 deg, with
 //! `--gain-radius 4` as well 2.37 deg (translation 1.41 -> 1.44 mm). The box from the tracker's
 //! poses (1.48 mm) 2.73 -> 2.55 mm (2.58 with the gain): the drift towards the cameras stays.
+//!
+//! Which loss term pulls the views towards their cameras (2026-12-20, a temporary probe, not
+//! kept): after a `--freeze` round on the box from exact poses, the camera-twist gradient of
+//! each term alone at the exact poses, over the 38 views but the first: the depth term's
+//! `dL/d rho_z` is positive (descent moves the object towards the camera) in 36 of 38 views,
+//! mean +4.7, against SSIM -0.54 and mask -0.25 (both pushing it away: at the true poses the
+//! trained model's silhouette is slightly too large) and L1 -0.02; the total +3.9. So the
+//! colour-trained model's depth offset drives the drift, through the depth term. Also tried
+//! (temporary hooks, one run each): the photometric L1 also outside the mask against black
+//! (symmetric around the silhouette) made it worse (2.62 mm, z -2.13, model +1.64 / +1.28 mm
+//! behind); keeping each refined keyframe's object centre where its pose before the round put
+//! it (the field correcting only the orientation) gave the box from the tracker's poses 1.52
+//! mm / 0.50 deg (start 1.48 / 0.46) and the synchronous synthetic bench mean ADD 95.84
+//! (default 95.71), but mustard0 lost (ADD 91.79 -> 91.17, refined keyframes 5.46 -> 8.41 mm,
+//! Chamfer distance 0.392 -> 0.433 cm): on real depth the field's translations are the better
+//! ones.
 
 use rand::{Rng, SeedableRng};
 use sixdope_geom::{Se3, Vec3, so3};
