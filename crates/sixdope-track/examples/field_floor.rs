@@ -27,10 +27,11 @@
 //! final one), `--sigma-color F` (`align.sigma_color`, 0: the Gauss-Newton alignment without
 //! colour), `--gain-radius N` (`align.gain_radius`: the colour residual's local gain, robust
 //! to view-dependent shading; 0 off), `--sh-degree N` (the splats' SH colour degree, 0 or
-//! 1), `--lr-rest F` (its learning rate, `lr.f_rest`), `--freeze` (no pose moves at all: no pose learning
-//! rates, registration, alignment or refinement; what the splats alone make of the start poses), `--bias` (after the last
-//! round, the model's signed depth offset at the true poses against the noise-free depth:
-//! medians of `depth / alpha` and of the median depth, positive behind the surface).
+//! 1), `--lr-rest F` (its learning rate, `lr.f_rest`), `--freeze` (no pose moves at all: no
+//! pose learning rates, registration, alignment or refinement; what the splats alone make of
+//! the start poses), `--bias` (after the last round, the model's signed depth offset at the
+//! true poses against the noise-free depth: medians of `depth / alpha` and of the median
+//! depth, positive behind the surface).
 //!
 //! Measured (2026-12-18, the defaults, 4 seeds): 2.00 mm / 0.50 deg -> 2.31 mm / 0.42 deg, the
 //! camera-z error going from -0.13 to -1.08 mm (the model lies inside the surface and pulls

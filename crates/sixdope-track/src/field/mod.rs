@@ -170,8 +170,12 @@ pub struct FieldConfig {
     /// one run each, 2026-12-20) it gave mean ADD 95.71 asynchronous (degree 0: 95.59) and
     /// 95.72 synchronous (95.71), the tomato-soup can's rotation about its axis improving, but
     /// synchronously the box's mesh grew surfaces inside the object (Chamfer distance 0.15-0.16
-    /// cm with degree 0, 0.49 and 0.61 in two runs with degree 1; renders from the side its keyframes saw least show depth inside the
-    /// box on 15-18 % of the pixels against 2-7 %).
+    /// cm with degree 0, 0.49 and 0.61 in two runs with degree 1). Renders from the side its
+    /// keyframes saw least show depth inside the box on 15-18 % of the pixels against 2-7 %,
+    /// and its splats on that face are less opaque (mean 0.51-0.54 against 0.58-0.63) and
+    /// smaller. On mustard0 it changed nothing measurable (`sixdope bench bench/shared.toml
+    /// --only mustard0`: ADD 91.84 / 91.86, CD 0.408 / 0.400 cm, against 91.79 / 91.83 and
+    /// 0.392 / 0.398 with degree 0).
     pub sh_degree: u8,
     /// Pose learning rate of the translation part, metres per step (0 freezes the poses).
     pub pose_lr_translation: f64,
