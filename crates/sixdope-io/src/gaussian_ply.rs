@@ -190,30 +190,22 @@ pub fn decode_gaussian_ply(bytes: &[u8]) -> Result<GaussianPlyData, String> {
         }
     }
     let n = vertex.count;
-    let mut offsets = Vec::with_capacity(PROPERTIES.len());
-    for want in PROPERTIES {
-        let mut off = 0;
-        let mut found = None;
-        for (name, ty) in &props {
-            if name == want {
-                found = Some((off, *ty));
-                break;
-            }
-            off += ty.size();
-        }
-        offsets.push(found.ok_or_else(|| format!("missing vertex property `{want}`"))?);
-    }
-    // Degree-1 SH: f_rest_{c K + j}, j < 3, of the K coefficients per channel present.
-    let offset_of = |want: &str| -> Option<(usize, Scalar)> {
+    // Byte offset in a record and type of the property `want`.
+    let offset_of = |want: &str| -> Result<(usize, Scalar), String> {
         let mut off = 0;
         for (name, ty) in &props {
             if name == want {
-                return Some((off, *ty));
+                return Ok((off, *ty));
             }
             off += ty.size();
         }
-        None
+        Err(format!("missing vertex property `{want}`"))
     };
+    let offsets = PROPERTIES
+        .iter()
+        .map(|want| offset_of(want))
+        .collect::<Result<Vec<_>, _>>()?;
+    // Degree-1 SH: f_rest_{c K + j}, j < 3, of the K coefficients per channel present.
     let n_rest = props
         .iter()
         .filter(|(name, _)| name.starts_with("f_rest_"))
@@ -229,8 +221,7 @@ pub fn decode_gaussian_ply(bytes: &[u8]) -> Result<GaussianPlyData, String> {
         for c in 0..3 {
             for j in 0..3 {
                 let name = format!("f_rest_{}", c * per_channel + j);
-                let o =
-                    offset_of(&name).ok_or_else(|| format!("missing vertex property `{name}`"))?;
+                let o = offset_of(&name)?;
                 rest_offsets.push((name, o));
             }
         }

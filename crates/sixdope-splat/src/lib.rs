@@ -19,7 +19,7 @@
 //! A splat's colour is spherical harmonics of degree 0 or 1 evaluated once per splat and view
 //! (as 3DGS does) at the unit direction `d` from the camera centre to the splat centre, world
 //! frame: `max(0, 0.5 + SH_C0 f_dc + SH_C1 (-d_y f_1 + d_z f_2 - d_x f_3))` per channel
-//! ([`SplatModel::f_rest`]; all zero gives a view-independent colour). Degree 1 lets a splat
+//! ([`SplatModel::f_rest`], empty for degree 0: a view-independent colour). Degree 1 lets a splat
 //! follow shading that changes with the viewpoint, e.g. a light that moves with the camera.
 //!
 //! # Pixel convention

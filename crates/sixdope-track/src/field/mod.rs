@@ -699,7 +699,7 @@ pub const SURFACE_DEPTH_AGREEMENT_M: f64 = 0.003;
 
 /// Splats as `sixdope_io::gaussian_ply` data (same parametrisation: logits, log-scales, SH
 /// coefficients, quaternions `(w, x, y, z)`; normals are the surfel normals). The degree-1 SH
-/// (`f_rest_*`) are written only when some splat has a non-zero one.
+/// (`f_rest_*`) are written for a model of degree 1.
 pub fn export_ply(model: &SplatModel) -> sixdope_io::gaussian_ply::GaussianPlyData {
     let f3 = |v: &[f64; 3]| [v[0] as f32, v[1] as f32, v[2] as f32];
     sixdope_io::gaussian_ply::GaussianPlyData {
