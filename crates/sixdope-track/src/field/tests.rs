@@ -926,12 +926,14 @@ fn final_round_out_of_time_keeps_the_unregistered_poses() {
 }
 
 #[test]
-fn surface_depth_keeps_the_front_surface_where_a_thin_front_shows_what_is_behind() {
+fn surface_depth_keeps_the_front_surface_or_none_where_a_thin_front_shows_what_is_behind() {
     use sixdope_splat::RenderOutput;
     // Pixel 0: one opaque-ish surface (expected = median = 0.50 m). Pixel 1: a front splat at
     // 0.50 m of opacity 0.6 over a back one at 0.56 m: the expected depth blends them to
-    // 0.524 m, the median is the front. Pixel 2: too transparent to be a surface.
-    let (w, h) = (3, 1);
+    // 0.524 m, the median is the front. Pixel 2: too transparent to be a surface. Pixel 3: a
+    // front of opacity 0.4 at 0.50 m over an opaque back at 0.56 m: the median is the back, seen
+    // through a front too thin to reach 0.5, and neither depth is the first surface.
+    let (w, h) = (4, 1);
     let mut r = RenderOutput::zeros(w, h);
     let (a0, z0) = (0.99, 0.50);
     r.alpha[(0, 0)] = a0;
@@ -944,6 +946,10 @@ fn surface_depth_keeps_the_front_surface_where_a_thin_front_shows_what_is_behind
     r.alpha[(2, 0)] = 0.3;
     r.depth[(2, 0)] = 0.3 * 0.5;
     r.median_depth[(2, 0)] = 0.5;
+    let (wf, wb) = (0.4, 0.6 * 0.99);
+    r.alpha[(3, 0)] = wf + wb;
+    r.depth[(3, 0)] = wf * 0.50 + wb * 0.56;
+    r.median_depth[(3, 0)] = 0.56;
     let d = surface_depth(&r, 0.5);
     assert!((d[(0, 0)] - 0.50).abs() < 1e-6);
     let blended = r.depth[(1, 0)] / r.alpha[(1, 0)];
@@ -953,6 +959,11 @@ fn surface_depth_keeps_the_front_surface_where_a_thin_front_shows_what_is_behind
     );
     assert!((d[(1, 0)] - 0.50).abs() < 1e-6, "front kept: {}", d[(1, 0)]);
     assert_eq!(d[(2, 0)], 0.0);
+    assert_eq!(
+        d[(3, 0)],
+        0.0,
+        "no surface where the median lies behind a thin front"
+    );
     // Within the agreement the smooth expected depth is kept.
     r.depth[(0, 0)] = a0 * (z0 + 0.002);
     assert!((surface_depth(&r, 0.5)[(0, 0)] - 0.502).abs() < 1e-6);
