@@ -166,16 +166,16 @@ pub struct FieldConfig {
     /// Degree of the splats' spherical-harmonic colour: 0 (one colour per splat, the default)
     /// or 1 (colour linear in the viewing direction, which can follow shading that changes
     /// with the viewpoint, e.g. under a light that moves with the camera). Degree 1 is not the
-    /// default: on the synthetic bench (`sixdope bench bench/synthetic.toml --sh-degree 1`,
-    /// one run each, 2026-12-20) it gave mean ADD 95.71 asynchronous (degree 0: 95.59) and
-    /// 95.72 synchronous (95.71), the tomato-soup can's rotation about its axis improving, but
-    /// synchronously the box's mesh grew surfaces inside the object (Chamfer distance 0.15-0.16
-    /// cm with degree 0, 0.49 and 0.61 in two runs with degree 1). Renders from the side its
-    /// keyframes saw least show depth inside the box on 15-18 % of the pixels against 2-7 %,
-    /// and its splats on that face are less opaque (mean 0.51-0.54 against 0.58-0.63) and
-    /// smaller. On mustard0 it changed nothing measurable (`sixdope bench bench/shared.toml
-    /// --only mustard0`: ADD 91.84 / 91.86, CD 0.408 / 0.400 cm, against 91.79 / 91.83 and
-    /// 0.392 / 0.398 with degree 0).
+    /// default because it has not measurably helped: on the synthetic bench (`sixdope bench
+    /// bench/synthetic.toml [--sync] --sh-degree 1`) it gave mean ADD 95.72 synchronous
+    /// against 95.71 with degree 0 (the tomato-soup can's turn about its axis better, the
+    /// cracker box worse), and asynchronous 95.71 in two runs and 95.59 in a third against
+    /// 95.59 (the difference is the builtin can, and depends on when the first round's poses
+    /// land); on mustard0 (`bench/shared.toml --only mustard0`) ADD 91.86 against 91.83 and
+    /// Chamfer distance 0.381 against 0.372 cm (2026-12-20). Synchronously it used to put
+    /// surfaces inside the box's mesh (Chamfer distance 0.48-0.61 cm): the box's least-seen
+    /// face grew thinner with degree 1 and the mesh fusion read the far side through it, which
+    /// [`surface_depth`] no longer does (0.15 cm).
     pub sh_degree: u8,
     /// Pose learning rate of the translation part, metres per step (0 freezes the poses).
     pub pose_lr_translation: f64,
