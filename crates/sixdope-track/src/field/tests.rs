@@ -336,8 +336,22 @@ fn rendered_depth_matches_gt_depth_with_gt_poses() {
         err.len(),
         100.0 * err.len() as f64 / n_mask as f64
     );
+    // Depth more than 5 mm off is a wrong surface (mostly the far side read through a thin
+    // front). Where the median depth lies behind such a front, `surface_depth` gives no depth:
+    // before it took the median there, which covered 91.0 % of the masks with 1.77 % of the
+    // covered pixels more than 5 mm off; now 88.6 % with 0.85 %.
+    let far = err.iter().filter(|e| **e > 0.005).count() as f64 / err.len() as f64;
+    eprintln!(
+        "{:.2} % of the covered pixels more than 5 mm off",
+        100.0 * far
+    );
     assert!(med < 0.002, "median depth error {med}");
-    assert!(err.len() as f64 > 0.9 * n_mask as f64);
+    assert!(err.len() as f64 > 0.85 * n_mask as f64);
+    assert!(
+        far < 0.012,
+        "{:.2} % of the depth more than 5 mm off",
+        100.0 * far
+    );
 
     // The views ring the equator: the poles' anchors are beyond 45 degrees of every keyframe
     // and give no view (they would see the splats' back sides); the others give depth views
