@@ -139,99 +139,71 @@ fn check_scene(model: &SplatModel, cam: &RenderCamera, seed: u64) {
                 ),
             "{which:?}: all-zero gradients"
         );
+        // One splat parameter (`at` picks it in a model) against central differences of step `h`.
+        let mut check = |name: String,
+                         analytic: f64,
+                         h: f64,
+                         floor: f64,
+                         at: &dyn Fn(&mut SplatModel) -> &mut f64| {
+            let mut f = |d: f64| {
+                let mut m = model.clone();
+                *at(&mut m) += d;
+                eval(&m, cam, &g)
+            };
+            let (n, s) = central(&mut f, h);
+            compare(&name, analytic, n, s, floor, &mut t);
+        };
         for i in 0..model.len() {
             for k in 0..3 {
-                let mut f = |d: f64| {
-                    let mut m = model.clone();
-                    m.means[i][k] += d;
-                    eval(&m, cam, &g)
-                };
-                let (n, s) = central(&mut f, 1e-6);
-                compare(
-                    &format!("{which:?} mean[{i}][{k}]"),
+                check(
+                    format!("{which:?} mean[{i}][{k}]"),
                     sg.means[i][k],
-                    n,
-                    s,
+                    1e-6,
                     floors[0],
-                    &mut t,
+                    &|m| &mut m.means[i][k],
                 );
             }
             for k in 0..4 {
-                let mut f = |d: f64| {
-                    let mut m = model.clone();
-                    m.quats[i][k] += d;
-                    eval(&m, cam, &g)
-                };
-                let (n, s) = central(&mut f, 1e-6);
-                compare(
-                    &format!("{which:?} quat[{i}][{k}]"),
+                check(
+                    format!("{which:?} quat[{i}][{k}]"),
                     sg.quats[i][k],
-                    n,
-                    s,
+                    1e-6,
                     floors[1],
-                    &mut t,
+                    &|m| &mut m.quats[i][k],
                 );
             }
             for k in 0..2 {
-                let mut f = |d: f64| {
-                    let mut m = model.clone();
-                    m.log_scales[i][k] += d;
-                    eval(&m, cam, &g)
-                };
-                let (n, s) = central(&mut f, 1e-6);
-                compare(
-                    &format!("{which:?} log_scale[{i}][{k}]"),
+                check(
+                    format!("{which:?} log_scale[{i}][{k}]"),
                     sg.log_scales[i][k],
-                    n,
-                    s,
+                    1e-6,
                     floors[2],
-                    &mut t,
+                    &|m| &mut m.log_scales[i][k],
                 );
             }
-            let mut f = |d: f64| {
-                let mut m = model.clone();
-                m.opacity_logits[i] += d;
-                eval(&m, cam, &g)
-            };
-            let (n, s) = central(&mut f, 1e-6);
-            compare(
-                &format!("{which:?} opacity[{i}]"),
+            check(
+                format!("{which:?} opacity[{i}]"),
                 sg.opacity_logits[i],
-                n,
-                s,
+                1e-6,
                 floors[3],
-                &mut t,
+                &|m| &mut m.opacity_logits[i],
             );
             for k in 0..3 {
-                let mut f = |d: f64| {
-                    let mut m = model.clone();
-                    m.f_dc[i][k] += d;
-                    eval(&m, cam, &g)
-                };
-                let (n, s) = central(&mut f, 1e-5);
-                compare(
-                    &format!("{which:?} f_dc[{i}][{k}]"),
+                check(
+                    format!("{which:?} f_dc[{i}][{k}]"),
                     sg.f_dc[i][k],
-                    n,
-                    s,
+                    1e-5,
                     floors[4],
-                    &mut t,
+                    &|m| &mut m.f_dc[i][k],
                 );
             }
             for k in 0..if model.f_rest.is_empty() { 0 } else { 9 } {
-                let mut f = |d: f64| {
-                    let mut m = model.clone();
-                    m.f_rest[i][k] += d;
-                    eval(&m, cam, &g)
-                };
-                let (n, s) = central(&mut f, 1e-5);
-                compare(
-                    &format!("{which:?} f_rest[{i}][{k}]"),
+                check(
+                    format!("{which:?} f_rest[{i}][{k}]"),
                     sg.f_rest[i][k],
-                    n,
-                    s,
+                    1e-5,
                     floors[5],
-                    &mut t,
+                    &|m| &mut m.f_rest[i][k],
                 );
             }
         }

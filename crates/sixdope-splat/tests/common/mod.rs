@@ -27,6 +27,8 @@ pub fn brute_force(model: &SplatModel, camera: &RenderCamera) -> RenderOutput {
         1.0,
     );
     let pose = camera.t_cam_world();
+    // Camera centre in the world frame, for the degree-1 SH viewing direction.
+    let centre = -(pose.rotation.transpose() * pose.translation);
     struct S {
         m: Matrix3<f64>,
         depth: f64,
@@ -61,7 +63,6 @@ pub fn brute_force(model: &SplatModel, camera: &RenderCamera) -> RenderOutput {
         let o = 1.0 / (1.0 + (-model.opacity_logits[i]).exp());
         let f = model.f_dc[i];
         // Degree-1 SH at the direction from the camera centre to the splat centre.
-        let centre = -(pose.rotation.transpose() * pose.translation);
         let d = (mu - centre).normalize();
         let sh1 = |c: usize| {
             let Some(f) = model.f_rest.get(i) else {
