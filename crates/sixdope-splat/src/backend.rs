@@ -4,7 +4,7 @@
 //! callers.
 
 use rayon::prelude::*;
-use sixdope_geom::{Image, Vec6};
+use sixdope_geom::{Image, Vec3, Vec6};
 
 use crate::SplatError;
 use crate::camera::RenderCamera;
@@ -126,6 +126,9 @@ pub struct Gradients {
     /// `dL/d xi` for the left twist `T' = exp(xi) T_cam_world`, `xi = [rho; phi]` in the camera
     /// frame (per metre, per radian).
     pub camera: Vec6,
+    /// `dL/dw` of the camera's [`crate::CameraLight`] (also when it is off: at `w = 0` every
+    /// splat facing the camera counts as lit, so a light learnt from zero gets a gradient).
+    pub light: Vec3,
 }
 
 /// A forward result plus the backend's saved state for the backward pass.
@@ -284,7 +287,15 @@ fn cpu_forward(
     }
     let k = camera.render_matrix();
     let pose = camera.t_cam_world();
-    let all = project::project_all(model, &k, &pose.rotation, &pose.translation, w, h);
+    let all = project::project_all(
+        model,
+        &k,
+        &pose.rotation,
+        &pose.translation,
+        camera.light(),
+        w,
+        h,
+    );
     // Depth order (ties by index: a total order, so the result is unique): sort small keys,
     // then gather, rather than moving the large `Projected` records around.
     // Visible depths are at least NEAR_PLANE > 0, and the bits of positive finite floats order
@@ -463,16 +474,21 @@ fn cpu_backward(
                 &k,
                 &pose.rotation,
                 &pose.translation,
+                camera.light(),
                 &mut pg,
             );
             (pg, cam)
         })
         .collect();
-    // The camera twist in depth order (a fixed order, whatever the thread count).
+    // The camera twist and the light in depth order (a fixed order, whatever the thread count).
     let mut cam = Vec6::zeros();
-    for (_, c) in &results {
+    let mut light = Vec3::zeros();
+    for (pg, c) in &results {
         for q in 0..6 {
             cam[q] += c[q];
+        }
+        for q in 0..3 {
+            light[q] += pg.light[q];
         }
     }
     // Parameter gradients in model order, gathered in parallel through each splat's position
@@ -524,6 +540,7 @@ fn cpu_backward(
     Ok(Gradients {
         splats: sg,
         camera: cam,
+        light,
     })
 }
 

@@ -1,10 +1,12 @@
 //! The camera a render is made from: OpenCV pinhole intrinsics of the full image, the pose
 //! `T_cam_world` (world/object frame to camera frame) and an optional region of interest, so that
-//! only the object's crop of the image is rendered, optionally at a reduced scale.
+//! only the object's crop of the image is rendered, optionally at a reduced scale; and the light of
+//! the scene, fixed in the camera frame ([`CameraLight`]).
 
 use sixdope_geom::{Mat3, PinholeCamera, Se3, Vec6};
 
 use crate::SplatError;
+use crate::light::CameraLight;
 
 /// A crop `[x0, x0 + width) x [y0, y0 + height)` of the full image (pixels), rendered resampled
 /// by `scale` (0.5 renders it at half resolution; output size `round(width * scale)` etc.).
@@ -22,12 +24,14 @@ pub struct Roi {
     pub scale: f64,
 }
 
-/// What to render from: full-image intrinsics (OpenCV convention), the pose and the ROI.
+/// What to render from: full-image intrinsics (OpenCV convention), the pose, the ROI and the
+/// light.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RenderCamera {
     intrinsics: PinholeCamera,
     t_cam_world: Se3,
     roi: Option<Roi>,
+    light: CameraLight,
 }
 
 impl RenderCamera {
@@ -51,6 +55,7 @@ impl RenderCamera {
             intrinsics,
             t_cam_world,
             roi: None,
+            light: CameraLight::default(),
         })
     }
 
@@ -74,6 +79,24 @@ impl RenderCamera {
         }
         self.roi = Some(roi);
         Ok(self)
+    }
+
+    /// The same camera with the scene lit by `light` (fixed in the camera frame); fails when its
+    /// `w` is not finite.
+    pub fn with_light(mut self, light: CameraLight) -> Result<Self, SplatError> {
+        if !light.w.iter().all(|v| v.is_finite()) {
+            return Err(SplatError::BadCamera(format!(
+                "light {:?} is not finite",
+                light.w
+            )));
+        }
+        self.light = light;
+        Ok(self)
+    }
+
+    /// The light of the scene (no shading unless set with [`Self::with_light`]).
+    pub fn light(&self) -> &CameraLight {
+        &self.light
     }
 
     /// The ROI (at `scale`) of the full image that covers a sphere of `radius` metres around

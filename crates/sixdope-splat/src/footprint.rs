@@ -197,11 +197,19 @@ mod tests {
             });
         }
         let k = Mat3::new(500.0, 0.0, 320.0, 0.0, 500.0, 240.0, 0.0, 0.0, 1.0);
-        let proj: Vec<Projected> =
-            crate::project::project_all(&m, &k, &Mat3::identity(), &Vec3::zeros(), 640, 480)
-                .into_iter()
-                .flatten()
-                .collect();
+        let light = crate::CameraLight::default();
+        let proj: Vec<Projected> = crate::project::project_all(
+            &m,
+            &k,
+            &Mat3::identity(),
+            &Vec3::zeros(),
+            &light,
+            640,
+            480,
+        )
+        .into_iter()
+        .flatten()
+        .collect();
         let fp = Footprints::build(&proj);
         let tiles = Tiles::build(&proj, 640, 480);
         let (mut rows, mut empty) = (0, 0);

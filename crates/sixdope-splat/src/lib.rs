@@ -21,6 +21,10 @@
 //! frame: `max(0, 0.5 + SH_C0 f_dc + SH_C1 (-d_y f_1 + d_z f_2 - d_x f_3))` per channel
 //! ([`SplatModel::f_rest`], empty for degree 0: a view-independent colour). Degree 1 lets a splat
 //! follow shading that changes with the viewpoint, e.g. a light that moves with the camera.
+//! With a [`CameraLight`] on the camera ([`RenderCamera::with_light`]), that colour is then
+//! multiplied by `1 + max(0, n_c . w)`, `n_c` the splat's camera-facing normal in the camera
+//! frame: Lambertian shading by a light fixed to the camera while the object turns; its gradient
+//! reaches `w` ([`Gradients::light`]), the splat's rotation and the camera rotation.
 //!
 //! # Pixel convention
 //! sixdope's cameras are OpenCV (the centre of pixel `(u, v)` is at continuous `(u, v)`), while
@@ -78,6 +82,7 @@ pub mod backend;
 pub mod camera;
 pub mod density;
 mod footprint;
+pub mod light;
 pub mod model;
 mod project;
 mod raster;
@@ -89,6 +94,7 @@ pub use backend::{
     Precision, RenderOutput, Rendered,
 };
 pub use camera::{RenderCamera, Roi};
+pub use light::CameraLight;
 pub use model::{SplatGrads, SplatModel};
 
 /// Tile edge in pixels (tiles are `TILE x TILE`).

@@ -6,6 +6,7 @@
 use rayon::prelude::*;
 use sixdope_geom::{Mat3, Vec3};
 
+use crate::light::CameraLight;
 use crate::model::{SplatModel, sh_channel, sh1_basis, sigmoid};
 use crate::{MIN_ALPHA, NEAR_PLANE, SH_C0, SH_C1};
 
@@ -24,7 +25,8 @@ pub(crate) struct Projected {
     pub opacity: f64,
     /// Pairs with `min(u^2 + v^2, 2 d^2)` above this cannot reach alpha `1/255` (conservative).
     pub m_cut: f64,
-    /// Colour in this view, [`SplatModel::color_towards`] the viewing direction.
+    /// Colour in this view: [`SplatModel::color_towards`] the viewing direction, times the
+    /// light's shade at the camera-facing normal.
     pub color: [f64; 3],
     /// Camera-frame unit normal, flipped to face the camera.
     pub normal: [f64; 3],
@@ -80,6 +82,15 @@ fn view_dir(r_cw: &Mat3, mu_c: &Vec3) -> [f64; 3] {
     [d.x, d.y, d.z]
 }
 
+/// The unshaded colour of splat `i` in this view (degree 0, or degree 1 towards the camera).
+fn base_color(model: &SplatModel, i: usize, r_cw: &Mat3, mu_c: &Vec3) -> [f64; 3] {
+    if model.f_rest.is_empty() {
+        model.color(i)
+    } else {
+        model.color_towards(i, &view_dir(r_cw, mu_c))
+    }
+}
+
 fn row(m: &Mat3, r: usize) -> [f64; 3] {
     [m[(r, 0)], m[(r, 1)], m[(r, 2)]]
 }
@@ -91,21 +102,24 @@ pub(crate) fn project_all(
     k: &Mat3,
     r_cw: &Mat3,
     t_cw: &Vec3,
+    light: &CameraLight,
     width: usize,
     height: usize,
 ) -> Vec<Option<Projected>> {
     (0..model.len())
         .into_par_iter()
-        .map(|i| project_one(model, i, k, r_cw, t_cw, width, height))
+        .map(|i| project_one(model, i, k, r_cw, t_cw, light, width, height))
         .collect()
 }
 
+#[allow(clippy::too_many_arguments)]
 fn project_one(
     model: &SplatModel,
     i: usize,
     k: &Mat3,
     r_cw: &Mat3,
     t_cw: &Vec3,
+    light: &CameraLight,
     width: usize,
     height: usize,
 ) -> Option<Projected> {
@@ -173,6 +187,8 @@ fn project_one(
         q[0] > 1e-9 * qmax
     });
     let inv_2q00 = conic.map_or(0.0, |q| 0.5 / q[0]);
+    let shade = light.shade(&nf);
+    let base = base_color(model, i, r_cw, &f.mu_c);
     Some(Projected {
         idx: i as u32,
         bbox: [x0, y0, x1, y1],
@@ -190,11 +206,7 @@ fn project_one(
         mean2d,
         opacity,
         m_cut,
-        color: if model.f_rest.is_empty() {
-            model.color(i)
-        } else {
-            model.color_towards(i, &view_dir(r_cw, &f.mu_c))
-        },
+        color: base.map(|c| c * shade),
         normal: [nf.x, nf.y, nf.z],
         depth: f.mu_c.z,
         conic,
@@ -262,9 +274,23 @@ pub(crate) fn backward_one(
     k: &Mat3,
     r_cw: &Mat3,
     t_cw: &Vec3,
+    light: &CameraLight,
     out: &mut ParamGrad,
 ) -> [f64; 6] {
     let f = frame(model, i, r_cw, t_cw);
+    // Shading: colour = base * shade(n_f), n_f = flip * n; the shade's gradient reaches the
+    // light's `w` and the flipped normal.
+    let nf = f.n * f.flip;
+    let shade = light.shade(&nf);
+    let mut g_nf = Vec3::from(g.normal);
+    if light.lit(&nf) {
+        let base = base_color(model, i, r_cw, &f.mu_c);
+        let g_shade: f64 = (0..3).map(|c| g.color[c] * base[c]).sum();
+        let gw = nf * g_shade;
+        out.light = [gw.x, gw.y, gw.z];
+        g_nf += light.w * g_shade;
+    }
+    let g_color = g.color.map(|c| c * shade);
     let gm = Mat3::new(
         g.m[0], g.m[1], g.m[2], g.m[3], g.m[4], g.m[5], g.m[6], g.m[7], g.m[8],
     );
@@ -272,7 +298,7 @@ pub(crate) fn backward_one(
     let g_tu: Vec3 = gx.column(0).into_owned();
     let g_tv: Vec3 = gx.column(1).into_owned();
     let g_mu_c: Vec3 = gx.column(2).into_owned();
-    let g_n = Vec3::from(g.normal) * f.flip;
+    let g_n = g_nf * f.flip;
     // Camera twist (left perturbation): d mu_c = rho + phi x mu_c, d t = phi x t for t_u, t_v, n.
     let g_phi = f.mu_c.cross(&g_mu_c) + f.tu.cross(&g_tu) + f.tv.cross(&g_tv) + f.n.cross(&g_n);
     // World parameters.
@@ -297,7 +323,7 @@ pub(crate) fn backward_one(
         // Degree 0.
         for (c, f) in fdc.iter().enumerate() {
             if 0.5 + SH_C0 * f > 0.0 {
-                out.f_dc[c] = g.color[c] * SH_C0;
+                out.f_dc[c] = g_color[c] * SH_C0;
             }
         }
         return [g_mu_c.x, g_mu_c.y, g_mu_c.z, g_phi.x, g_phi.y, g_phi.z];
@@ -311,7 +337,7 @@ pub(crate) fn backward_one(
         if sh_channel(fdc[c], rc, &d) <= 0.0 {
             continue;
         }
-        let gc = g.color[c];
+        let gc = g_color[c];
         out.f_dc[c] = gc * SH_C0;
         for (o, b) in out.f_rest[3 * c..3 * c + 3].iter_mut().zip(basis) {
             *o = gc * b;
@@ -345,6 +371,8 @@ pub(crate) struct ParamGrad {
     pub f_dc: [f64; 3],
     pub f_rest: [f64; 9],
     pub mean2d_norm: f64,
+    /// `dL/dw` of the camera light through this splat's shade.
+    pub light: [f64; 3],
 }
 
 /// `dL/dq` for the raw quaternion given `dL/dR` of `R(q / |q|)`.

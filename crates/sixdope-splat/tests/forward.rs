@@ -11,11 +11,17 @@ fn forward_matches_brute_force_on_random_scenes() {
     for seed in 0..4u64 {
         let cam = common::camera(100, 72, 90.0, seed);
         let model = common::random_scene(&cam, 120, (1.0, 9.0), 100 + seed);
-        // Seeds 2 and 3 with view-dependent (degree-1 SH) colours.
+        // Seeds 2 and 3 with view-dependent (degree-1 SH) colours; 1 and 3 lit by a light fixed
+        // in the camera frame (from above, left and behind the camera).
         let model = if seed >= 2 {
             common::with_sh1(model, 700 + seed)
         } else {
             model
+        };
+        let cam = if seed % 2 == 1 {
+            cam.with_light(common::light()).unwrap()
+        } else {
+            cam
         };
         let r = CpuBackend.forward(&model, &cam).unwrap();
         let b = common::brute_force(&model, &cam);

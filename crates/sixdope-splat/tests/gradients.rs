@@ -1,5 +1,6 @@
 //! Every analytic gradient (centres, quaternions, log-scales, opacity logits, SH colours of
-//! degrees 0 and 1, and the camera twist) against central finite differences, one output at a time.
+//! degrees 0 and 1, the camera twist and the camera light) against central finite differences, one
+//! output at a time.
 
 #![allow(clippy::needless_range_loop, clippy::unwrap_used)]
 
@@ -224,6 +225,25 @@ fn check_scene(model: &SplatModel, cam: &RenderCamera, seed: u64) {
                 &mut t,
             );
         }
+        if cam.light().is_on() {
+            let light_floor = (1e-4 * grads.light.amax()).max(1e-12);
+            for k in 0..3 {
+                let mut f = |d: f64| {
+                    let mut l = *cam.light();
+                    l.w[k] += d;
+                    eval(model, &cam.with_light(l).unwrap(), &g)
+                };
+                let (n, s) = central(&mut f, 1e-6);
+                compare(
+                    &format!("{which:?} light[{k}]"),
+                    grads.light[k],
+                    n,
+                    s,
+                    light_floor,
+                    &mut t,
+                );
+            }
+        }
         println!(
             "{which:?}: {} gradients checked, {} skipped at discontinuities, worst rel. error {:.2e}",
             t.checked, t.skipped, t.worst
@@ -245,6 +265,9 @@ fn gradients_match_finite_differences() {
         // View-dependent colours: degree-1 SH reach the centres and the camera translation.
         let model = common::with_sh1(model, 600 + seed);
         check_scene(&model, &cam, seed + 20);
+        // Lit by a light fixed in the camera frame: its gradient reaches the light, the
+        // splats' rotations and the camera rotation through each splat's shade.
+        check_scene(&model, &cam.with_light(common::light()).unwrap(), seed + 40);
     }
 }
 

@@ -10,7 +10,7 @@ use sixdope_geom::{PinholeCamera, Se3, Vec6};
 use sixdope_splat::model::{Splat, matrix_to_quat};
 use sixdope_splat::{RenderCamera, RenderOutput, SplatModel};
 
-/// Brute-force render of the formula.
+/// Brute-force render of the formula (with the camera's light).
 pub fn brute_force(model: &SplatModel, camera: &RenderCamera) -> RenderOutput {
     let view = camera.view();
     let (w, h) = (view.width, view.height);
@@ -71,10 +71,12 @@ pub fn brute_force(model: &SplatModel, camera: &RenderCamera) -> RenderOutput {
             let r = &f[3 * c..3 * c + 3];
             0.488_602_511_902_919_9 * (-d.y * r[0] + d.z * r[1] - d.x * r[2])
         };
+        // Lambert shading by the camera's light: 1 + max(0, n . w), n facing the camera.
+        let shade = 1.0 + n.dot(&camera.light().w).max(0.0);
         let c = [
-            (0.5 + 0.28209479 * f[0] + sh1(0)).max(0.0),
-            (0.5 + 0.28209479 * f[1] + sh1(1)).max(0.0),
-            (0.5 + 0.28209479 * f[2] + sh1(2)).max(0.0),
+            (0.5 + 0.28209479 * f[0] + sh1(0)).max(0.0) * shade,
+            (0.5 + 0.28209479 * f[1] + sh1(1)).max(0.0) * shade,
+            (0.5 + 0.28209479 * f[2] + sh1(2)).max(0.0) * shade,
         ];
         splats.push((
             mu_c.z,
@@ -195,6 +197,12 @@ pub fn max_diff(a: &RenderOutput, b: &RenderOutput) -> (f64, String) {
         }
     }
     worst
+}
+
+/// A light fixed in the camera frame: from above, left and behind the camera, diffuse 1.75
+/// times the ambient (the synthesizer's default light).
+pub fn light() -> sixdope_splat::CameraLight {
+    sixdope_splat::CameraLight::new(Vector3::new(-0.35, -0.75, -0.56).normalize() * 1.75)
 }
 
 pub fn rng(seed: u64) -> ChaCha8Rng {

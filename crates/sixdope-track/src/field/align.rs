@@ -37,7 +37,9 @@
 //! `T_cam_obj` (camera frame), the convention of the rest of the crate.
 
 use sixdope_geom::{Mat6, Se3, Vec3, Vec6};
-use sixdope_splat::{Backend, CpuBackend, RenderCamera, RenderOutput, Roi, SplatModel};
+use sixdope_splat::{
+    Backend, CameraLight, CpuBackend, RenderCamera, RenderOutput, Roi, SplatModel,
+};
 
 use super::loss::{Target, box_sum};
 use super::{FieldError, Keyframe};
@@ -299,11 +301,14 @@ fn build(out: &RenderOutput, t: &Target, cam: &RenderCamera, cfg: &AlignConfig) 
 
 fn render(
     model: &SplatModel,
+    light: &CameraLight,
     k: &Keyframe,
     roi: Roi,
     pose: &Se3,
 ) -> Result<(RenderOutput, RenderCamera), FieldError> {
-    let cam = RenderCamera::new(k.camera, *pose)?.with_roi(roi)?;
+    let cam = RenderCamera::new(k.camera, *pose)?
+        .with_roi(roi)?
+        .with_light(*light)?;
     Ok((CpuBackend.forward(model, &cam)?.output, cam))
 }
 
@@ -312,12 +317,13 @@ fn render(
 /// sigmas). Keyframes the model does not cover at all come back unchanged.
 pub(crate) fn align_pose(
     model: &SplatModel,
+    light: &CameraLight,
     k: &Keyframe,
     start: &Se3,
     cfg: &AlignConfig,
 ) -> Result<(Se3, f64), FieldError> {
     let (roi, t) = alignment_target(k);
-    let (out, cam) = render(model, k, roi, start)?;
+    let (out, cam) = render(model, light, k, roi, start)?;
     let mut sys = build(&out, t, &cam, cfg);
     let mut pose = *start;
     let mut lambda = 1e-4;
@@ -343,7 +349,7 @@ pub(crate) fn align_pose(
             break;
         }
         let cand = Se3::exp(&xi) * pose;
-        let (o2, c2) = render(model, k, roi, &cand)?;
+        let (o2, c2) = render(model, light, k, roi, &cand)?;
         let s2 = build(&o2, t, &c2, cfg);
         if s2.cost < sys.cost {
             pose = cand;
@@ -384,13 +390,14 @@ pub(crate) const SPILL_MARGIN_PX: usize = 2;
 /// decides whether a new view already agrees with the model well enough to keep its pose.
 pub(crate) fn agreement(
     model: &SplatModel,
+    light: &CameraLight,
     k: &Keyframe,
     pose: &Se3,
     max_gap: f64,
     min_pixels: usize,
 ) -> Result<Option<Agreement>, FieldError> {
     let (roi, t) = alignment_target(k);
-    let (out, cam) = render(model, k, roi, pose)?;
+    let (out, cam) = render(model, light, k, roi, pose)?;
     let view = cam.view();
     let (w, h) = t.mask.size();
     let mut res: Vec<f64> = Vec::new();
@@ -440,7 +447,7 @@ pub(crate) fn debug_gradient(
     cfg: &AlignConfig,
 ) -> (Vec6, f64) {
     let (roi, t) = alignment_target(k);
-    let (out, cam) = render(model, k, roi, pose).unwrap();
+    let (out, cam) = render(model, &CameraLight::default(), k, roi, pose).unwrap();
     let s = build(&out, t, &cam, cfg);
     (s.g, s.cost * s.n_obs as f64)
 }

@@ -2,7 +2,9 @@
 //! the object, built on the fly from the tracker's keyframes, optimized jointly with their poses
 //! (se(3) deltas, keyframe 0 fixed as the gauge), with dynamic keyframe selection (icosahedron
 //! anchors, largest mask per anchor, median + 3 MAD outlier rejection), opacity-percentile
-//! pruning and a final pose refinement of every keyframe against the frozen field.
+//! pruning and a final pose refinement of every keyframe against the frozen field. The splats
+//! hold albedo, lit in each view by a distant light fixed to the camera that is learnt with them
+//! ([`FieldConfig::lr_light`]).
 //!
 //! Frames: "object" is the world frame of the splats; a keyframe pose is `T_cam_obj`
 //! ([`sixdope_geom::ObjectInCamera`] as a bare [`Se3`]). Units are metres and radians.
@@ -26,7 +28,9 @@ use std::sync::atomic::AtomicBool;
 use std::time::Duration;
 
 use sixdope_geom::{Image, PinholeCamera, Se3};
-use sixdope_splat::{Backend, CpuBackend, RenderCamera, RenderOutput, Roi, SplatError, SplatModel};
+use sixdope_splat::{
+    Backend, CameraLight, CpuBackend, RenderCamera, RenderOutput, Roi, SplatError, SplatModel,
+};
 
 pub use loss::LossWeights;
 pub use worker::{FieldEvent, FieldWorker, WorkerConfig};
@@ -177,6 +181,30 @@ pub struct FieldConfig {
     /// face grew thinner with degree 1 and the mesh fusion read the far side through it, which
     /// [`surface_depth`] no longer does (0.15 cm).
     pub sh_degree: u8,
+    /// Learning rate (per step) of the scene's light, a distant light fixed in the camera
+    /// frame ([`sixdope_splat::CameraLight`]): with it, the splats hold the albedo under the
+    /// ambient light and each view multiplies it by `1 + max(0, n_c . w)`, so that a surface
+    /// point may change brightness as the object turns in front of a camera whose lights stay
+    /// put (a robot or a hand moving the object before a static camera). 0 leaves the light
+    /// off (`w = 0`, colour fixed to the splats; `--no-light`). The light starts at `w = 0`
+    /// and is learnt with the splats (Adam, no decay), in every round's joint phase and in the
+    /// first round's settling steps.
+    ///
+    /// Without it, shading that moves over the surface as the object turns is baked into the
+    /// splats' colour and pulls each view towards the viewpoints it was learnt from, most of all
+    /// in a turn about a can's axis, which only colour holds. `sixdope synth` lights its scenes
+    /// so (ambient 0.4, diffuse 0.7 from above, left and behind the camera: `w = 1.75 l`). On
+    /// the synchronous synthetic bench (`sixdope bench bench/synthetic.toml --sync`, one run
+    /// each, 2026-12-20; these runs repeat to the digit) the tomato-soup can's light came out
+    /// within 3 deg of the truth, `|w|` 1.77 against 1.75; mean ADD 95.93 against 95.71 without
+    /// the light (`--no-field` 95.59): box 97.97 / 97.73 (97.99), builtin can 94.62 / 94.75
+    /// (93.03), cracker box 94.89 / 94.49 (94.51), tomato can 96.23 / 95.87 (96.82). The tomato
+    /// can's refined keyframes over its first 140 frames: 1.40 mm ADD against 2.20 (tracked
+    /// 1.89). The asynchronous bench is unchanged (95.59: its field returns its poses after the
+    /// tracker is done). mustard0 (`bench/shared.toml --only mustard0`): ADD-S / ADD 95.58 /
+    /// 91.76 against 95.59 / 91.83, Chamfer distance 0.362 against 0.372 cm. At 0.01 the can's
+    /// light had not grown to its size by the end of the run (tomato can ADD 95.99).
+    pub lr_light: f64,
     /// Pose learning rate of the translation part, metres per step (0 freezes the poses).
     pub pose_lr_translation: f64,
     /// Pose learning rate of the rotation part, radians per step.
@@ -281,6 +309,7 @@ impl Default for FieldConfig {
                 f_rest: 2.5e-3,
             },
             sh_degree: 0,
+            lr_light: 0.03,
             pose_lr_translation: 1e-3,
             pose_lr_rotation: 4e-3,
             loss: LossWeights::default(),
@@ -375,6 +404,8 @@ pub struct ObjectField {
     config: FieldConfig,
     keyframes: Vec<Keyframe>,
     model: SplatModel,
+    /// The scene's light, camera frame ([`FieldConfig::lr_light`]).
+    light: CameraLight,
     rounds: usize,
     /// Object centre (object frame) and radius (metres), from the initial cloud.
     centre: sixdope_geom::Vec3,
@@ -397,6 +428,7 @@ impl ObjectField {
             config,
             keyframes: Vec::new(),
             model: SplatModel::new(),
+            light: CameraLight::default(),
             rounds: 0,
             centre: sixdope_geom::Vec3::zeros(),
             radius: 0.0,
@@ -454,6 +486,12 @@ impl ObjectField {
     /// The current splats (object frame).
     pub fn model(&self) -> &SplatModel {
         &self.model
+    }
+
+    /// The scene's light as learnt so far (camera frame; off unless [`FieldConfig::lr_light`]
+    /// is positive).
+    pub fn light(&self) -> &CameraLight {
+        &self.light
     }
 
     /// Object centre (object frame, metres) and radius estimated from the keyframes' depth.
@@ -515,7 +553,11 @@ impl ObjectField {
         t_cam_obj: &Se3,
         roi: Option<Roi>,
     ) -> Result<RenderOutput, FieldError> {
-        render_model(&self.model, camera, t_cam_obj, roi)
+        let mut cam = RenderCamera::new(*camera, *t_cam_obj)?.with_light(self.light)?;
+        if let Some(r) = roi {
+            cam = cam.with_roi(r)?;
+        }
+        Ok(CpuBackend.forward(&self.model, &cam)?.output)
     }
 
     /// First-surface depth ([`surface_depth`], metres, 0 where the rendered opacity is below

@@ -9,7 +9,9 @@ use rand::SeedableRng;
 use rand::seq::SliceRandom;
 use sixdope_geom::{Se3, Vec3};
 use sixdope_splat::density::{self, DensifyParams, GradStats};
-use sixdope_splat::{Adam, AdamConfig, Backend, CpuBackend, RenderCamera, SplatAdam, SplatModel};
+use sixdope_splat::{
+    Adam, AdamConfig, Backend, CameraLight, CpuBackend, RenderCamera, SplatAdam, SplatModel,
+};
 
 use super::align::{AlignConfig, agreement, align_pose};
 use super::init::{apply_delta, centre_radius, grow};
@@ -92,8 +94,10 @@ impl PoseState {
     }
 }
 
-fn camera_for(k: &Keyframe, pose: &Se3) -> Result<RenderCamera, FieldError> {
-    Ok(RenderCamera::new(k.camera, *pose)?.with_roi(k.roi)?)
+fn camera_for(k: &Keyframe, pose: &Se3, light: &CameraLight) -> Result<RenderCamera, FieldError> {
+    Ok(RenderCamera::new(k.camera, *pose)?
+        .with_roi(k.roi)?
+        .with_light(*light)?)
 }
 
 /// A forward render with its loss and per-pixel gradients, ready for the backward pass.
@@ -117,12 +121,13 @@ impl Evaluated {
 /// Renders keyframe `k` at `pose` and computes its loss (and its per-pixel gradients).
 fn evaluate(
     model: &SplatModel,
+    light: &CameraLight,
     k: &Keyframe,
     pose: &Se3,
     wts: &LossWeights,
     with_grad: bool,
 ) -> Result<Evaluated, FieldError> {
-    let cam = camera_for(k, pose)?;
+    let cam = camera_for(k, pose, light)?;
     let rendered = CpuBackend.forward(model, &cam)?;
     let (parts, og) = view_loss(&rendered.output, &k.target, wts, with_grad);
     if !parts.total.is_finite() {
@@ -211,6 +216,9 @@ pub(crate) fn run_round(
     let max_scale = cfg.max_scale_fraction * radius;
     density::cap_scales(&mut model, max_scale)?;
 
+    // The scene's light ([`super::FieldConfig::shading`]), learnt with the splats.
+    let mut light = field.light;
+    let mut light_adam = Adam::new(3, AdamConfig::default());
     let orig: Vec<Se3> = field.keyframes.iter().map(|k| k.t_cam_obj).collect();
     let mut base = orig.clone();
 
@@ -235,7 +243,7 @@ pub(crate) fn run_round(
         ..cfg.loss
     };
     if first && !todo.is_empty() {
-        settle(&mut model, field, &known, &base, &cfg)?;
+        settle(&mut model, &mut light, field, &known, &base, &cfg)?;
     }
     // Views kept at registration, whose poses the joint phase holds (`hold_agreeing_views`).
     let mut held: Vec<usize> = Vec::new();
@@ -275,8 +283,16 @@ pub(crate) fn run_round(
         let k = &field.keyframes[v];
         // A view that already agrees with the splats so far keeps its tracked pose.
         let register = v != 0 && cfg.register_iterations > 0;
-        let agreement_at =
-            |p: &Se3| agreement(&model, k, p, cfg.align.max_depth_gap, AGREE_MIN_PIXELS);
+        let agreement_at = |p: &Se3| {
+            agreement(
+                &model,
+                &light,
+                k,
+                p,
+                cfg.align.max_depth_gap,
+                AGREE_MIN_PIXELS,
+            )
+        };
         let before = if register {
             agreement_at(&base[v])?
         } else {
@@ -298,6 +314,7 @@ pub(crate) fn run_round(
         let loss = if registered {
             let (p, l) = refine_pose_adam(
                 &model,
+                &light,
                 k,
                 &base[v],
                 &reg_wts,
@@ -312,8 +329,10 @@ pub(crate) fn run_round(
                     miss_cost: 0.0,
                     ..cfg.align
                 };
-                let g = align_pose(&model, k, &base[v], &ac)?.0;
-                let lg = evaluate(&model, k, &g, &reg_wts, false)?.parts.total;
+                let g = align_pose(&model, &light, k, &base[v], &ac)?.0;
+                let lg = evaluate(&model, &light, k, &g, &reg_wts, false)?
+                    .parts
+                    .total;
                 if lg <= l {
                     base[v] = g;
                     lg
@@ -324,7 +343,9 @@ pub(crate) fn run_round(
                 l
             }
         } else {
-            evaluate(&model, k, &base[v], &reg_wts, false)?.parts.total
+            evaluate(&model, &light, k, &base[v], &reg_wts, false)?
+                .parts
+                .total
         };
         // A registration that made the render spill further out of the observed mask slid the
         // view to a wrong fit of the partial model (occluded pixels spill before and after
@@ -372,7 +393,7 @@ pub(crate) fn run_round(
         // While the model is built from the registered views (first round), let the splats
         // settle on them before the next one is registered against them.
         if first {
-            settle(&mut model, field, &known, &base, &cfg)?;
+            settle(&mut model, &mut light, field, &known, &base, &cfg)?;
         }
     }
     let selected: Vec<usize> = selected
@@ -419,7 +440,7 @@ pub(crate) fn run_round(
             model.f_dc[0][0] = f64::NAN;
         }
         model.validate().map_err(diverged)?;
-        let ev = evaluate(&model, k, &pose, &cfg.loss, true)?;
+        let ev = evaluate(&model, &light, k, &pose, &cfg.loss, true)?;
         let parts = ev.parts;
         losses[v] = parts.total;
         losses_run.push(parts.total);
@@ -437,6 +458,7 @@ pub(crate) fn run_round(
         adam.lr.means = cfg.lr.means * decay;
         stats.add(&grads.splats).map_err(diverged)?;
         adam.step(&mut model, &grads.splats).map_err(diverged)?;
+        step_light(&mut light, &mut light_adam, &grads.light, cfg.lr_light)?;
         if v != 0 && frac >= POSE_WARMUP && !held.contains(&v) {
             poses[v].step(
                 &grads.camera,
@@ -458,7 +480,7 @@ pub(crate) fn run_round(
             debug_errors(field, "before GN", &cur);
             for &v in selected.iter().filter(|&&v| v != 0 && !held.contains(&v)) {
                 let p = poses[v].pose(&base[v]);
-                let g = align_pose(&model, &field.keyframes[v], &p, &cfg.align)?.0;
+                let g = align_pose(&model, &light, &field.keyframes[v], &p, &cfg.align)?.0;
                 base[v] = g;
                 poses[v] = PoseState::new(&g, &centre);
             }
@@ -551,7 +573,7 @@ pub(crate) fn run_round(
             || (adam_iters == 0 && !gn)
             || cfg.pose_lr_translation + cfg.pose_lr_rotation <= 0.0
         {
-            final_loss[i] = evaluate(&model, k, &start_pose, &refine_wts, false)?
+            final_loss[i] = evaluate(&model, &light, k, &start_pose, &refine_wts, false)?
                 .parts
                 .total;
             refined[i] = if i == 0 { base[0] } else { start_pose };
@@ -560,6 +582,7 @@ pub(crate) fn run_round(
         let (best, best_loss) = if adam_iters > 0 {
             refine_pose_adam(
                 &model,
+                &light,
                 k,
                 &start_pose,
                 &refine_wts,
@@ -571,8 +594,10 @@ pub(crate) fn run_round(
             (start_pose, f64::NAN)
         };
         if gn {
-            let p = align_pose(&model, k, &best, &cfg.align)?.0;
-            final_loss[i] = evaluate(&model, k, &p, &refine_wts, false)?.parts.total;
+            let p = align_pose(&model, &light, k, &best, &cfg.align)?.0;
+            final_loss[i] = evaluate(&model, &light, k, &p, &refine_wts, false)?
+                .parts
+                .total;
             refined[i] = p;
         } else {
             final_loss[i] = best_loss;
@@ -595,7 +620,14 @@ pub(crate) fn run_round(
             flagged.push(id);
         }
         if outlier && i != 0 && !rejected.contains(&i) {
-            let at_orig = evaluate(&model, &field.keyframes[i], &orig[i], &refine_wts, false)?;
+            let at_orig = evaluate(
+                &model,
+                &light,
+                &field.keyframes[i],
+                &orig[i],
+                &refine_wts,
+                false,
+            )?;
             outlier = at_orig.parts.total <= final_loss[i];
         }
         let outlier = outlier || rejected.contains(&i);
@@ -632,6 +664,7 @@ pub(crate) fn run_round(
     report.flagged = flagged;
     report.splats = model.len();
     field.model = model;
+    field.light = light;
     field.centre = centre;
     field.radius = radius;
     field.rounds += 1;
@@ -652,6 +685,7 @@ pub(crate) fn centre_shift(t_new: &Se3, t_old: &Se3, centre: &Vec3) -> f64 {
 /// `known` at poses `base`.
 fn settle(
     model: &mut SplatModel,
+    light: &mut CameraLight,
     field: &ObjectField,
     known: &[usize],
     base: &[Se3],
@@ -661,20 +695,41 @@ fn settle(
         return Ok(());
     }
     let mut opt = SplatAdam::new(model.len(), cfg.lr, AdamConfig::default());
+    let mut light_adam = Adam::new(3, AdamConfig::default());
     for s in 0..cfg.settle_iterations {
         let i = known[s % known.len()];
-        let ev = evaluate(model, &field.keyframes[i], &base[i], &cfg.loss, true)?;
+        let ev = evaluate(model, light, &field.keyframes[i], &base[i], &cfg.loss, true)?;
         let g = ev.backward(model)?;
         opt.step(model, &g.splats).map_err(diverged)?;
+        step_light(light, &mut light_adam, &g.light, cfg.lr_light)?;
     }
     model.validate().map_err(diverged)?;
     Ok(())
 }
 
+/// One Adam step of the light's `w` from its gradient `g` at learning rate `lr` (0: the light
+/// stays as it is, off by default).
+fn step_light(
+    light: &mut CameraLight,
+    adam: &mut Adam,
+    g: &Vec3,
+    lr: f64,
+) -> Result<(), FieldError> {
+    if lr <= 0.0 {
+        return Ok(());
+    }
+    let mut w = [light.w.x, light.w.y, light.w.z];
+    adam.step(&mut w, &[g.x, g.y, g.z], lr)?;
+    light.w = Vec3::from(w);
+    Ok(())
+}
+
 /// Pose-only Adam on keyframe `k` against frozen splats from `start` for `iters` steps
 /// (learning rates decaying tenfold); returns the pose of lowest loss and that loss.
+#[allow(clippy::too_many_arguments)]
 pub(crate) fn refine_pose_adam(
     model: &SplatModel,
+    light: &CameraLight,
     k: &Keyframe,
     start: &Se3,
     wts: &LossWeights,
@@ -686,7 +741,7 @@ pub(crate) fn refine_pose_adam(
     let (mut best, mut best_loss) = (*start, f64::INFINITY);
     for r in 0..iters {
         let pose = st.pose(start);
-        let ev = evaluate(model, k, &pose, wts, true)?;
+        let ev = evaluate(model, light, k, &pose, wts, true)?;
         if ev.parts.total < best_loss {
             best_loss = ev.parts.total;
             best = pose;
@@ -696,7 +751,7 @@ pub(crate) fn refine_pose_adam(
         st.step(&g.camera, lr_t * decay, lr_r * decay)?;
     }
     let last = st.pose(start);
-    let l = evaluate(model, k, &last, wts, false)?.parts.total;
+    let l = evaluate(model, light, k, &last, wts, false)?.parts.total;
     if l < best_loss {
         best_loss = l;
         best = last;

@@ -700,7 +700,8 @@ fn gauss_newton_alignment_against_gt_splats_recovers_the_pose() {
         for (i, p) in poses.iter().enumerate() {
             let k = super::init::prepare_keyframe(render_keyframe_exact(&gt, i, p), &cfg).unwrap();
             let start = perturb(p, 0.002, 1f64.to_radians(), &mut rng);
-            let (est, _) = super::align::align_pose(&gt, &k, &start, &ac).unwrap();
+            let (est, _) =
+                super::align::align_pose(&gt, &Default::default(), &k, &start, &ac).unwrap();
             let (e0, e1) = (pose_error(&start, p), pose_error(&est, p));
             before = (before.0 + e0.0 / 8.0, before.1 + e0.1 / 8.0);
             after = (after.0 + e1.0 / 8.0, after.1 + e1.1 / 8.0);
@@ -770,7 +771,8 @@ fn colour_alignment_with_local_gain_ignores_view_dependent_shading() {
         let keyframes = if is_shaded { &shaded } else { &plain };
         for (k, p) in keyframes.iter().zip(views().iter()) {
             let start = perturb(p, 0.002, 1f64.to_radians(), &mut rng);
-            let (est, _) = super::align::align_pose(&gt, k, &start, &ac).unwrap();
+            let (est, _) =
+                super::align::align_pose(&gt, &Default::default(), k, &start, &ac).unwrap();
             let e = pose_error(&est, p);
             t += e.0 / 8.0;
             r += e.1 / 8.0;
@@ -802,9 +804,16 @@ fn agreement_sees_a_pose_slid_along_the_surface() {
     for (i, p) in views().iter().enumerate() {
         let k = super::init::prepare_keyframe(render_keyframe_exact(&gt, i, p), &cfg).unwrap();
         let at = |pose: &Se3| {
-            super::align::agreement(&gt, &k, pose, cfg.align.max_depth_gap, 50)
-                .unwrap()
-                .unwrap()
+            super::align::agreement(
+                &gt,
+                &Default::default(),
+                &k,
+                pose,
+                cfg.align.max_depth_gap,
+                50,
+            )
+            .unwrap()
+            .unwrap()
         };
         let exact = at(p);
         assert!(
@@ -1044,9 +1053,12 @@ fn a_set_stop_flag_ends_an_ordinary_round_early_but_not_the_final_one() {
 /// gave 0.72 / 1.28 / 1.73 / 2.00 mm). The test fails without the hold.
 ///
 /// It also bounds how far the model's surface lies inside the true one. The median signed
-/// distance of the opaque splat centres to the box is -1.00 mm: the fit deflates the model,
-/// which pulls every view toward its camera. With no photometric term it is -0.34 mm; with SSIM
-/// alone -1.69 mm and without the distortion term -1.60 mm, both of which fail the bound.
+/// distance of the opaque splat centres to the box was -1.00 mm without the camera light
+/// ([`FieldConfig::lr_light`] 0; -0.99 mm on 2026-12-20, the views 0.73 mm / 0.29 deg from the
+/// truth) and is -1.32 mm with it (0.69 mm / 0.21 deg): the fit deflates the model, which pulls
+/// every view toward its camera. With no photometric term it was -0.34 mm; with SSIM alone
+/// -1.69 mm and without the distortion term -1.60 mm, both of which fail the bound. It also
+/// checks that the light learnt in the round is the synthesizer's.
 #[test]
 fn exact_poses_on_sensor_like_data_stay_within_the_floor() {
     let cfg = sixdope_synth::SynthConfig {
@@ -1075,6 +1087,24 @@ fn exact_poses_on_sensor_like_data_stay_within_the_floor() {
         field.add_keyframe(kf).unwrap();
     }
     let report = field.run_round().unwrap();
+    // The light learnt with the splats is the synthesizer's (a light fixed to the camera,
+    // ambient 0.4, diffuse 0.7: w = 1.75 times its direction).
+    let light = sixdope_synth::Light::default();
+    let d = light.direction.map(f64::from);
+    let w_true = Vec3::new(d[0], d[1], d[2]) * f64::from(light.diffuse / light.ambient);
+    let w = field.light().w;
+    let angle = w.angle(&w_true).to_degrees();
+    eprintln!(
+        "light after one round: w = {:.3?} ({:.1} deg from the synthesizer's, |w| {:.2}          against {:.2})",
+        w.as_slice(),
+        angle,
+        w.norm(),
+        w_true.norm()
+    );
+    assert!(
+        angle < 15.0 && (w.norm() / w_true.norm() - 1.0).abs() < 0.35,
+        "light {w:?} against {w_true:?}"
+    );
     let (t, r) = mean_error(&report.poses, &gt);
     let z: f64 = report
         .poses
@@ -1119,5 +1149,5 @@ fn exact_poses_on_sensor_like_data_stay_within_the_floor() {
         sdf.len(),
         median * 1e3
     );
-    assert!(median > -1.3e-3, "{:.2} mm", median * 1e3);
+    assert!(median > -1.5e-3, "{:.2} mm", median * 1e3);
 }

@@ -251,6 +251,12 @@ pub struct FieldArgs {
     /// the camera); `gaussians.ply` then carries `f_rest_0..8`.
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u8).range(0..=1))]
     pub sh_degree: Option<u8>,
+    /// Learn no light with the field: each splat keeps one colour in every view. By default the
+    /// field learns a distant light fixed to the camera (Lambert shading of the splats' albedo),
+    /// so that a surface may brighten or darken as the object turns before a static camera and
+    /// its lights; `gaussians.ply` holds the albedo either way.
+    #[arg(long)]
+    pub no_light: bool,
 }
 
 /// `--field-duty`: a number in (0, 1].
@@ -274,6 +280,11 @@ impl FieldArgs {
                 keyframe_selection: !self.no_kf_selection,
                 vanilla_pruning: self.vanilla_pruning,
                 sh_degree: self.sh_degree.unwrap_or(FieldConfig::default().sh_degree),
+                lr_light: if self.no_light {
+                    0.0
+                } else {
+                    FieldConfig::default().lr_light
+                },
                 ..FieldConfig::default()
             },
             worker: WorkerConfig {
