@@ -98,6 +98,14 @@
 //! front), or not along the viewing ray (2.40 mm, model +1.04 mm: the offset does not come from
 //! there); median depth in the alignment and in the depth loss with the gain (2.07 mm, z -1.36).
 //!
+//! The field's camera light (`FieldConfig::lr_light`, on by default since 2026-12-20) models that
+//! shading: on the tomato-soup can from the tracker's poses (its 36 keyframes of a synchronous
+//! bench run, `--batch 5 --seeds 1 --start`), 1.33 mm / 3.59 deg -> 1.34 mm / 3.47 deg, against
+//! 1.30 mm / 4.07 deg without the light; its first 24 keyframes end 0.4-4.5 deg off, the last 12
+//! (frames 225-296, seen after the near-top views of frames 190-220) about 6 deg off as a group
+//! with or without the holds (`--no-hold`, `--skip-below 0`); from exact poses the rounds end
+//! 1.38 mm / 1.45 deg off (per view 0.2-7.6 deg, the most at frames 275-287).
+//!
 //! Degree-1 SH colour (`--sh-degree 1`, 2026-12-20, one run each, `--batch 5 --seeds 1`): the
 //! tomato-soup can from exact poses 3.26 -> 2.50 deg (`lr.f_rest` 2.5e-3, the default; 3.53 at
 //! 5e-4, 2.69 at 1e-2); from the tracker's poses (3.57 deg at the start) 4.69 -> 3.77 deg, with
