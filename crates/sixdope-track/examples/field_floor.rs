@@ -104,7 +104,18 @@
 //! 1.30 mm / 4.07 deg without the light; its first 24 keyframes end 0.4-4.5 deg off, the last 12
 //! (frames 225-296, seen after the near-top views of frames 190-220) about 6 deg off as a group
 //! with or without the holds (`--no-hold`, `--skip-below 0`); from exact poses the rounds end
-//! 1.38 mm / 1.45 deg off (per view 0.2-7.6 deg, the most at frames 275-287).
+//! 1.38 mm / 1.45 deg off (per view 0.2-7.6 deg, the most at frames 275-287). Traced with
+//! temporary hooks (not kept; stage-wise errors as the field tests' `debug_gt` prints them): the
+//! first late view (frame 225) is registered in the round it joins from 2.8 to 8.9 deg off (from
+//! exact poses, 0 -> 2.4-2.9 deg), the model's new splats take their colour from it, and the
+//! final refinement of that round moves the other new views (1.1-1.9 deg off while held) to
+//! 4.6-6.5 deg. Compared at the true pose of frame 225 with the field of frames 0-139 (from
+//! exact poses), the colour error fell monotonically with the turn about the can's axis to the
+//! end of a +-12 deg scan; counting only the splats that face the camera and that some earlier
+//! view saw within 60 deg of head-on, it had its minimum at +2 deg. Registering against those
+//! splats only did not help: from exact poses frame 225 was still registered 2.9 deg off (2.4
+//! with 37 deg), and from the tracker's poses the last 12 views ended 4.2-8.9 deg off. Refusing
+//! registrations that turn a view by more than 4 deg: 4.0-5.8 deg.
 //!
 //! Degree-1 SH colour (`--sh-degree 1`, 2026-12-20, one run each, `--batch 5 --seeds 1`): the
 //! tomato-soup can from exact poses 3.26 -> 2.50 deg (`lr.f_rest` 2.5e-3, the default; 3.53 at
