@@ -397,6 +397,8 @@ pub struct RoundReport {
     pub duration: Duration,
     /// Warnings (e.g. skipped keyframes).
     pub warnings: Vec<String>,
+    /// The scene's light after the round (camera frame, [`FieldConfig::lr_light`]).
+    pub light: CameraLight,
 }
 
 /// The Gaussian Object Field: splats in the object frame plus the keyframes it was built from.
@@ -699,7 +701,8 @@ pub struct RenderedKeyframe {
     pub rgb: Image<[u8; 3]>,
 }
 
-/// Renders `model` (object frame) from `camera` at `t_cam_obj`.
+/// Renders `model` (object frame) from `camera` at `t_cam_obj`, unlit: the splats' albedo
+/// ([`ObjectField::render`] and [`FieldWorker::render`] add the field's light).
 pub fn render_model(
     model: &SplatModel,
     camera: &PinholeCamera,

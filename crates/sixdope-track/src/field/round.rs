@@ -665,6 +665,7 @@ pub(crate) fn run_round(
     report.splats = model.len();
     field.model = model;
     field.light = light;
+    report.light = light;
     field.centre = centre;
     field.radius = radius;
     field.rounds += 1;

@@ -565,10 +565,15 @@ fn worker_runs_rounds_and_returns_poses_without_blocking() {
     assert_eq!(report.poses.len(), 3);
     assert_eq!(w.poll_poses().len(), 3);
     assert!(!w.snapshot().is_empty());
+    // The snapshot carries the round's light, and the worker renders with it as the field does.
+    assert_eq!(w.light(), report.light);
     let r = w.render(&camera(), &poses[0], None).unwrap();
     assert!(r.alpha.as_slice().iter().any(|&a| a > 0.5));
     let field = w.finish(false).unwrap();
     assert_eq!(field.rounds(), 1);
+    assert_eq!(*field.light(), report.light);
+    let own = field.render(&camera(), &poses[0], None).unwrap();
+    assert_eq!(own.color.as_slice(), r.color.as_slice());
     assert_eq!(field.export_ply().len(), field.model().len());
     // Automatic rounds every N keyframes.
     let w = FieldWorker::spawn(

@@ -9,9 +9,11 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use sixdope_geom::{PinholeCamera, Se3};
-use sixdope_splat::{RenderOutput, Roi, SplatModel};
+use sixdope_splat::{
+    Backend, CameraLight, CpuBackend, RenderCamera, RenderOutput, Roi, SplatModel,
+};
 
-use super::{FieldConfig, FieldError, KeyframeInput, ObjectField, RoundReport, render_model};
+use super::{FieldConfig, FieldError, KeyframeInput, ObjectField, RoundReport};
 
 /// When the worker starts a round.
 #[derive(Debug, Clone, PartialEq)]
@@ -80,6 +82,9 @@ pub enum FieldEvent {
     },
 }
 
+/// The splats and the light of the last finished round.
+type Latest = (Arc<SplatModel>, CameraLight);
+
 enum Cmd {
     Keyframe(Box<KeyframeInput>),
     SetPose(usize, Se3),
@@ -94,7 +99,7 @@ pub struct FieldWorker {
     /// Set by [`FieldWorker::finish`]: the ordinary round in progress stops early.
     stop: Arc<AtomicBool>,
     events: Receiver<FieldEvent>,
-    latest: Arc<Mutex<Arc<SplatModel>>>,
+    latest: Arc<Mutex<Latest>>,
     handle: Option<JoinHandle<ObjectField>>,
 }
 
@@ -129,7 +134,10 @@ impl FieldWorker {
     pub fn spawn(config: FieldConfig, worker: WorkerConfig) -> Self {
         let (tx, rx) = mpsc::channel();
         let (etx, events) = mpsc::channel();
-        let latest = Arc::new(Mutex::new(Arc::new(SplatModel::new())));
+        let latest = Arc::new(Mutex::new((
+            Arc::new(SplatModel::new()),
+            CameraLight::default(),
+        )));
         let shared = Arc::clone(&latest);
         let stop = Arc::new(AtomicBool::new(false));
         let stop_flag = Arc::clone(&stop);
@@ -221,9 +229,21 @@ impl FieldWorker {
 
     /// The splats of the last finished round.
     pub fn snapshot(&self) -> Arc<SplatModel> {
+        self.latest().0
+    }
+
+    /// The scene's light learnt in the last finished round (camera frame).
+    pub fn light(&self) -> CameraLight {
+        self.latest().1
+    }
+
+    fn latest(&self) -> Latest {
         match self.latest.lock() {
-            Ok(g) => Arc::clone(&g),
-            Err(p) => Arc::clone(&p.into_inner()),
+            Ok(g) => (Arc::clone(&g.0), g.1),
+            Err(p) => {
+                let g = p.into_inner();
+                (Arc::clone(&g.0), g.1)
+            }
         }
     }
 
@@ -235,7 +255,12 @@ impl FieldWorker {
         t_cam_obj: &Se3,
         roi: Option<Roi>,
     ) -> Result<RenderOutput, FieldError> {
-        render_model(&self.snapshot(), camera, t_cam_obj, roi)
+        let (model, light) = self.latest();
+        let mut cam = RenderCamera::new(*camera, *t_cam_obj)?.with_light(light)?;
+        if let Some(r) = roi {
+            cam = cam.with_roi(r)?;
+        }
+        Ok(CpuBackend.forward(&model, &cam)?.output)
     }
 
     /// Stops the thread (the ordinary round in progress ends early, as if out of time) and
@@ -253,7 +278,7 @@ impl FieldWorker {
             match field.run_final_round() {
                 Ok(_) => {
                     if let Ok(mut g) = self.latest.lock() {
-                        *g = Arc::new(field.model().clone());
+                        *g = (Arc::new(field.model().clone()), *field.light());
                     }
                 }
                 Err(e) => eprintln!("warning: object field final round dropped: {e}"),
@@ -268,7 +293,7 @@ fn worker_loop(
     wc: WorkerConfig,
     rx: Receiver<Cmd>,
     events: Sender<FieldEvent>,
-    latest: Arc<Mutex<Arc<SplatModel>>>,
+    latest: Arc<Mutex<Latest>>,
 ) -> ObjectField {
     let mut last_round = Instant::now();
     // After a dropped round, wait for N more keyframes (or T) before trying again.
@@ -279,7 +304,7 @@ fn worker_loop(
             Ok(report) => {
                 let model = Arc::new(field.model().clone());
                 if let Ok(mut g) = latest.lock() {
-                    *g = Arc::clone(&model);
+                    *g = (Arc::clone(&model), *field.light());
                 }
                 let _ = events.send(FieldEvent::Round {
                     report: report.clone(),
