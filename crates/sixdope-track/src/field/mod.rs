@@ -555,11 +555,7 @@ impl ObjectField {
         t_cam_obj: &Se3,
         roi: Option<Roi>,
     ) -> Result<RenderOutput, FieldError> {
-        let mut cam = RenderCamera::new(*camera, *t_cam_obj)?.with_light(self.light)?;
-        if let Some(r) = roi {
-            cam = cam.with_roi(r)?;
-        }
-        Ok(CpuBackend.forward(&self.model, &cam)?.output)
+        render_lit(&self.model, &self.light, camera, t_cam_obj, roi)
     }
 
     /// First-surface depth ([`surface_depth`], metres, 0 where the rendered opacity is below
@@ -709,7 +705,19 @@ pub fn render_model(
     t_cam_obj: &Se3,
     roi: Option<Roi>,
 ) -> Result<RenderOutput, FieldError> {
-    let mut cam = RenderCamera::new(*camera, *t_cam_obj)?;
+    render_lit(model, &CameraLight::default(), camera, t_cam_obj, roi)
+}
+
+/// Renders `model` (object frame) from `camera` at `t_cam_obj` (optionally only `roi`), lit by
+/// `light`.
+pub(crate) fn render_lit(
+    model: &SplatModel,
+    light: &CameraLight,
+    camera: &PinholeCamera,
+    t_cam_obj: &Se3,
+    roi: Option<Roi>,
+) -> Result<RenderOutput, FieldError> {
+    let mut cam = RenderCamera::new(*camera, *t_cam_obj)?.with_light(*light)?;
     if let Some(r) = roi {
         cam = cam.with_roi(r)?;
     }

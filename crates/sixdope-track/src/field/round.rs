@@ -216,7 +216,7 @@ pub(crate) fn run_round(
     let max_scale = cfg.max_scale_fraction * radius;
     density::cap_scales(&mut model, max_scale)?;
 
-    // The scene's light ([`super::FieldConfig::shading`]), learnt with the splats.
+    // The scene's light ([`super::FieldConfig::lr_light`]), learnt with the splats.
     let mut light = field.light;
     let mut light_adam = Adam::new(3, AdamConfig::default());
     let orig: Vec<Se3> = field.keyframes.iter().map(|k| k.t_cam_obj).collect();

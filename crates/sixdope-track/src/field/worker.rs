@@ -9,11 +9,9 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use sixdope_geom::{PinholeCamera, Se3};
-use sixdope_splat::{
-    Backend, CameraLight, CpuBackend, RenderCamera, RenderOutput, Roi, SplatModel,
-};
+use sixdope_splat::{CameraLight, RenderOutput, Roi, SplatModel};
 
-use super::{FieldConfig, FieldError, KeyframeInput, ObjectField, RoundReport};
+use super::{FieldConfig, FieldError, KeyframeInput, ObjectField, RoundReport, render_lit};
 
 /// When the worker starts a round.
 #[derive(Debug, Clone, PartialEq)]
@@ -238,13 +236,11 @@ impl FieldWorker {
     }
 
     fn latest(&self) -> Latest {
-        match self.latest.lock() {
-            Ok(g) => (Arc::clone(&g.0), g.1),
-            Err(p) => {
-                let g = p.into_inner();
-                (Arc::clone(&g.0), g.1)
-            }
-        }
+        let g = self
+            .latest
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        (Arc::clone(&g.0), g.1)
     }
 
     /// Renders the last finished round's splats from `camera` at `t_cam_obj` (in the caller's
@@ -256,11 +252,7 @@ impl FieldWorker {
         roi: Option<Roi>,
     ) -> Result<RenderOutput, FieldError> {
         let (model, light) = self.latest();
-        let mut cam = RenderCamera::new(*camera, *t_cam_obj)?.with_light(light)?;
-        if let Some(r) = roi {
-            cam = cam.with_roi(r)?;
-        }
-        Ok(CpuBackend.forward(&model, &cam)?.output)
+        render_lit(&model, &light, camera, t_cam_obj, roi)
     }
 
     /// Stops the thread (the ordinary round in progress ends early, as if out of time) and
