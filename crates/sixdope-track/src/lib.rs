@@ -3,7 +3,7 @@
 //! online pose graph (sparse feature point-to-point + dense point-to-plane residuals, Huber,
 //! Gauss-Newton/Levenberg-Marquardt on se(3) with analytic Jacobians) over the new frame and the
 //! keyframes that see the same surface. This is the BundleTrack-style front end of 6DOPE-GS; the
-//! object field refines keyframes through [`Tracker::set_keyframe_pose`].
+//! object field refines keyframes through [`Tracker::apply_refined_keyframes`].
 //!
 //! Poses inside the tracker are `T_obj_cam` (camera in the object frame); what it returns is
 //! `T_cam_obj` ([`sixdope_geom::ObjectInCamera`]).
@@ -17,7 +17,7 @@ pub mod posegraph;
 pub mod ransac;
 pub mod tracker;
 
-pub use tracker::{FrameInput, TrackResult, TrackStatus, Tracker, TrackerConfig};
+pub use tracker::{FrameInput, RefinedKeyframes, TrackResult, TrackStatus, Tracker, TrackerConfig};
 
 /// Errors of the tracker's API.
 #[derive(Debug, thiserror::Error)]

@@ -214,6 +214,15 @@ pub struct FrameInput<'a> {
     pub camera: &'a PinholeCamera,
 }
 
+/// What [`Tracker::apply_refined_keyframes`] did.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct RefinedKeyframes {
+    /// Refined poses set (and held fixed) in the pool.
+    pub applied: usize,
+    /// Keyframes newer than the newest refined one, moved by its correction: `(id, T_cam_obj)`.
+    pub carried: Vec<(usize, ObjectInCamera)>,
+}
+
 /// The tracker's answer for one frame.
 #[derive(Debug, Clone)]
 pub struct TrackResult {
@@ -289,8 +298,7 @@ pub struct Tracker {
 /// A tracked frame kept (pose and feature matches only) in the global keyframe graph because it
 /// matched two keyframes that no edge linked.
 struct Bridge {
-    /// Frame index (for debugging output).
-    #[allow(dead_code)]
+    /// Frame index (which refined keyframes it is newer than).
     id: usize,
     /// `T_obj_cam`, moved by the global optimization.
     pose: Se3,
@@ -350,6 +358,88 @@ impl Tracker {
         self.pool.keyframes[k].pose = pose.inverse().se3().to_owned();
         self.pool.keyframes[k].fixed = fixed;
         Ok(())
+    }
+
+    /// Takes the keyframe poses of a finished object-field round (`(id, T_cam_obj)`; ids the
+    /// pool no longer holds are ignored) and holds them fixed from now on, as
+    /// [`Self::set_keyframe_pose`] does, and carries the newest one's correction forward.
+    ///
+    /// A round that ran beside the tracker (asynchronous) lands some hundred frames after it
+    /// started: the keyframes added meanwhile, the previous frame (a fixed node of every
+    /// frame's pose graph) and the constant-velocity motion were all tracked from the old
+    /// poses. Left so, they hold the old error against the refined keyframes, and the track
+    /// keeps most of it (mustard0: frames 260-400 were still 3-4 mm worse than those of the
+    /// synchronous run, whose rounds land at once). So the correction of the newest refined
+    /// keyframe `r`, `D = T'_obj_cam_r T_obj_cam_r^-1`, moves each of them too: what the
+    /// features measured, their motion relative to `r`, is kept (`T'_obj_cam = D T_obj_cam`),
+    /// and the velocity becomes `D V D^-1`.
+    ///
+    /// Returns the keyframes so moved, `(id, T_cam_obj)`, for the field to start from. A
+    /// non-finite pose is refused before anything changes.
+    pub fn apply_refined_keyframes(
+        &mut self,
+        refined: &[(usize, ObjectInCamera)],
+    ) -> Result<RefinedKeyframes, TrackError> {
+        if let Some((id, _)) = refined.iter().find(|(_, p)| !p.se3().is_finite()) {
+            return Err(TrackError::BadPose(format!(
+                "keyframe {id}: non-finite pose"
+            )));
+        }
+        let mut out = RefinedKeyframes::default();
+        // (id, old T_obj_cam, new T_obj_cam) of the newest refined keyframe.
+        let mut newest: Option<(usize, Se3, Se3)> = None;
+        for (id, pose) in refined {
+            let Some(k) = self.pool.position(*id) else {
+                continue;
+            };
+            let kf = &mut self.pool.keyframes[k];
+            let new = pose.inverse().se3().to_owned();
+            if newest.as_ref().is_none_or(|n| *id > n.0) {
+                newest = Some((*id, kf.pose, new));
+            }
+            kf.pose = new;
+            kf.fixed = true;
+            out.applied += 1;
+        }
+        let Some((r, old, new)) = newest else {
+            return Ok(out);
+        };
+        let d = new * old.inverse();
+        if (d.translation.norm() < 1e-12 && d.angle() < 1e-12) || !d.is_finite() {
+            return Ok(out);
+        }
+        let given: std::collections::HashSet<usize> = refined.iter().map(|(id, _)| *id).collect();
+        for kf in self
+            .pool
+            .keyframes
+            .iter_mut()
+            .filter(|k| k.id > r && !k.fixed && !given.contains(&k.id))
+        {
+            kf.pose = d * kf.pose;
+            out.carried.push((kf.id, to_output(&kf.pose)));
+        }
+        for b in self.bridges.iter_mut().filter(|b| b.id > r) {
+            b.pose = d * b.pose;
+        }
+        // The track itself, when it has moved past `r` (while lost, the last good pose and the
+        // velocity it is predicted by). A previous frame that is `r` itself, as after a
+        // synchronous round, is left: the next frame's graph holds the refined keyframe in its
+        // place, and moving the start and the velocity too made the synthetic box's track worse
+        // (synchronous bench ADD 98.01 -> 97.78, its refined keyframes being 2.4 mm off
+        // against 1.6 tracked).
+        let moved_on = self.prev.as_ref().is_none_or(|(obs, _)| obs.index > r);
+        if moved_on {
+            if let Some((_, p)) = &mut self.prev {
+                *p = d * *p;
+            }
+            if let Some(p) = &mut self.last_good {
+                *p = d * *p;
+            }
+            if let Some(v) = &mut self.velocity {
+                *v = d * *v * d.inverse();
+            }
+        }
+        Ok(out)
     }
 
     /// While lost: the last good pose moved on by the last velocity for the frames lost so far

@@ -506,10 +506,21 @@ impl ObjectField {
         self.keyframes.iter().map(|k| (k.id, k.t_cam_obj)).collect()
     }
 
-    /// Overrides the pose of keyframe `id` (e.g. after the tracker's pose graph moved it).
+    /// Overrides the pose of keyframe `id` while no round has refined it yet (the tracker's
+    /// pose graph moved it, or the tracker carried a round's correction onto it). Returns
+    /// `false`, changing nothing, for an unknown id, a non-finite pose, or a keyframe a round
+    /// already refined: the field owns those poses, and a tracker's message about such a
+    /// keyframe can only be older than that round (asynchronous mode: the next round may have
+    /// started with the keyframe before the message arrives).
     pub fn set_keyframe_pose(&mut self, id: usize, t_cam_obj: Se3) -> bool {
-        match self.keyframes.iter_mut().find(|k| k.id == id) {
-            Some(k) if t_cam_obj.is_finite() => {
+        let unrefined_from = self.keyframes.len() - self.pending.min(self.keyframes.len());
+        match self
+            .keyframes
+            .iter_mut()
+            .enumerate()
+            .find(|(_, k)| k.id == id)
+        {
+            Some((i, k)) if t_cam_obj.is_finite() && i >= unrefined_from => {
                 k.t_cam_obj = t_cam_obj;
                 true
             }

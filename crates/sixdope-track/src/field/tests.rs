@@ -428,6 +428,14 @@ fn nan_round_is_dropped_and_the_previous_field_kept() {
     assert_eq!(field.rounds(), 1);
     assert_eq!(&field.keyframe_poses()[..4], &kf_poses[..]);
     assert_eq!(field.pending_keyframes(), 1);
+    // The tracker may still move the keyframe no round refined, but not those the first round
+    // did (its message can only be older than that round).
+    assert!(!field.set_keyframe_pose(2, poses[2]));
+    assert_eq!(field.keyframe_poses()[2], kf_poses[2]);
+    assert!(field.set_keyframe_pose(4, poses[4]));
+    assert_eq!(field.keyframe_poses()[4], (4, poses[4]));
+    assert!(!field.set_keyframe_pose(4, Se3::from_translation(Vec3::new(f64::NAN, 0.0, 0.0))));
+    assert!(!field.set_keyframe_pose(9, poses[4]));
 }
 
 #[test]

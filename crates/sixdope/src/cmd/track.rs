@@ -326,6 +326,9 @@ pub struct FieldSummary {
     pub keyframes_sent: usize,
     /// Refined keyframe poses handed back to the tracker while tracking.
     pub poses_applied: usize,
+    /// Keyframes added while a round ran, which the tracker moved by that round's correction
+    /// when it landed (`Tracker::apply_refined_keyframes`), counted once per round.
+    pub poses_carried: usize,
     /// Views that kept their tracked pose at registration in the rounds finished while
     /// tracking, because they already agreed with the splats so far (`FieldConfig::
     /// register_skip_below`); the others were registered against them.
@@ -338,6 +341,8 @@ pub struct FieldSummary {
     pub first_round_s: Option<f64>,
     /// When the first round's result reached the tracker, seconds after the run started.
     pub first_round_done_at_s: Option<f64>,
+    /// Every round whose result reached the tracker while it tracked, in order.
+    pub rounds_landed: Vec<RoundLanded>,
     /// Time of the end-of-run work (final round, exports, mesh fusion), seconds.
     pub finish_s: f64,
     /// Of `finish_s`, the final round on the keyframes no round has seen yet, seconds.
@@ -358,6 +363,23 @@ pub struct FieldSummary {
     /// in `summary.json`; scored into `keyframe_add`).
     #[serde(skip)]
     pub keyframe_poses: Vec<(String, sixdope_geom::Se3)>,
+}
+
+/// A round of the object field whose result reached the tracker while it tracked.
+#[derive(Debug, Clone, Default, serde::Serialize)]
+pub struct RoundLanded {
+    /// Round number (1 = first).
+    pub round: usize,
+    /// Keyframes the round held (each got its refined pose).
+    pub keyframes: usize,
+    /// Keyframes added while it ran, moved by its correction when it landed.
+    pub carried: usize,
+    /// How long the round ran, seconds.
+    pub seconds: f64,
+    /// When the tracker took its poses, seconds after the run started.
+    pub landed_at_s: f64,
+    /// Index of the frame the tracker had just processed then.
+    pub frame: usize,
 }
 
 /// ADD of the keyframe poses before and after the object field refined them, against ground
@@ -1167,7 +1189,7 @@ pub fn track_sequence_with_masks(
                             if r.status == TrackStatus::Ok {
                                 fr.note_silhouette(&f, mask, &r.pose);
                             }
-                            if let Some(model) = fr.update(&mut tracker, &bar) {
+                            if let Some(model) = fr.update(&mut tracker, index, &bar) {
                                 rerun.round(index, &model, &f.camera, &r.pose, &bar);
                             }
                         }
@@ -1213,7 +1235,7 @@ pub fn track_sequence_with_masks(
                 if status_str == "skipped"
                     && let Some(fr) = field.as_mut()
                 {
-                    let _ = fr.update(&mut tracker, &bar);
+                    let _ = fr.update(&mut tracker, index, &bar);
                 }
                 let has_pose = !tracker.keyframes().is_empty();
                 if has_pose {
@@ -1336,18 +1358,32 @@ pub fn print_masks(m: Option<&MaskSummary>) {
 pub fn print_field(f: Option<&FieldSummary>, out: &Path) {
     let Some(f) = f else { return };
     println!(
-        "object field: {} rounds ({} dropped), {} splats, {} keyframes, {} refined poses applied, first round {} (done {} after the start), {:.1} s at the end",
+        "object field: {} rounds ({} dropped), {} splats, {} keyframes, {} refined poses applied ({} newer keyframes carried along), first round {} (done {} after the start), {:.1} s at the end",
         f.rounds,
         f.rounds_dropped,
         f.splats,
         f.keyframes_sent,
         f.poses_applied,
+        f.poses_carried,
         f.first_round_s
             .map_or("none".into(), |t| format!("{t:.1} s")),
         f.first_round_done_at_s
             .map_or("-".into(), |t| format!("{t:.1} s")),
         f.finish_s
     );
+    if !f.rounds_landed.is_empty() {
+        let list: Vec<String> = f
+            .rounds_landed
+            .iter()
+            .map(|r| {
+                format!(
+                    "{} at frame {} ({:.1} s, {} keyframes, {} carried)",
+                    r.round, r.frame, r.seconds, r.keyframes, r.carried
+                )
+            })
+            .collect();
+        println!("  rounds reaching the tracker: {}", list.join("; "));
+    }
     if f.splats > 0 {
         println!("  splats: {}", out.join("gaussians.ply").display());
     }

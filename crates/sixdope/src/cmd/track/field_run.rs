@@ -9,7 +9,7 @@ use sixdope_geom::{ObjectInCamera, Vec3};
 use sixdope_track::Tracker;
 use sixdope_track::field::{FieldEvent, FieldWorker, KeyframeInput};
 
-use super::{FieldOptions, FieldSummary};
+use super::{FieldOptions, FieldSummary, RoundLanded};
 
 /// The object field running beside the tracker during one run.
 pub(super) struct FieldRun {
@@ -148,11 +148,13 @@ impl FieldRun {
         }
     }
 
-    /// Synchronous round when due, then hands every refined keyframe pose to the tracker.
-    /// Returns the newest model when a round finished since the last call.
+    /// Synchronous round when due, then hands every refined keyframe pose to the tracker
+    /// (`frame`: the index of the frame it just processed). Returns the newest model when a
+    /// round finished since the last call.
     pub(super) fn update(
         &mut self,
         tracker: &mut Tracker,
+        frame: usize,
         bar: &indicatif::ProgressBar,
     ) -> Option<std::sync::Arc<sixdope_splat::SplatModel>> {
         let worker = self.worker.as_ref()?;
@@ -168,8 +170,7 @@ impl FieldRun {
                 self.warn(bar, msg);
             }
         }
-        let worker = self.worker.as_ref()?;
-        let events = worker.poll();
+        let events = self.worker.as_ref()?.poll();
         let mut newest = None;
         for ev in events {
             match ev {
@@ -183,14 +184,33 @@ impl FieldRun {
                         self.summary.first_round_done_at_s =
                             Some(self.start.elapsed().as_secs_f64());
                     }
-                    for (id, p) in &report.poses {
-                        // Keyframes the tracker dropped meanwhile are simply not found.
-                        if tracker
-                            .set_keyframe_pose(*id, ObjectInCamera::from_se3(*p), true)
-                            .is_ok()
-                        {
-                            self.summary.poses_applied += 1;
+                    // Keyframes the tracker dropped meanwhile are simply not found; those it
+                    // added while the round ran move with the newest refined one, and the
+                    // field starts from where they moved.
+                    let poses: Vec<(usize, ObjectInCamera)> = report
+                        .poses
+                        .iter()
+                        .map(|(id, p)| (*id, ObjectInCamera::from_se3(*p)))
+                        .collect();
+                    match tracker.apply_refined_keyframes(&poses) {
+                        Ok(r) => {
+                            self.summary.poses_applied += r.applied;
+                            self.summary.poses_carried += r.carried.len();
+                            self.summary.rounds_landed.push(RoundLanded {
+                                round: report.round,
+                                keyframes: r.applied,
+                                carried: r.carried.len(),
+                                seconds: report.duration.as_secs_f64(),
+                                landed_at_s: self.start.elapsed().as_secs_f64(),
+                                frame,
+                            });
+                            if let Some(w) = &self.worker {
+                                for (id, p) in &r.carried {
+                                    let _ = w.set_keyframe_pose(*id, *p.se3());
+                                }
+                            }
                         }
+                        Err(e) => self.warn(bar, format!("round {}: {e}", report.round)),
                     }
                     if self.opts.save_every_round {
                         let dir = self.out.join("rounds");
