@@ -18,7 +18,11 @@ use super::{FieldConfig, FieldError, KeyframeInput, ObjectField, RoundReport, re
 pub struct WorkerConfig {
     /// A round starts once this many keyframes arrived since the last one (N).
     pub round_every_keyframes: usize,
-    /// ... or when this much time passed since the last round and a keyframe is pending (T).
+    /// ... or when this much time passed since the last round (or since the start, for the
+    /// first) and a keyframe is pending (T). The default, 1 s, starts the first round about as
+    /// soon as [`min_keyframes`](Self::min_keyframes) are in and the later ones right after
+    /// each other while new keyframes come: an early model is worth most to the track (8 s
+    /// waited for 5 keyframes on mustard0, landing the first round at frame ~250 rather than ~205).
     pub round_every: Duration,
     /// No round before the field holds this many keyframes.
     pub min_keyframes: usize,
@@ -33,11 +37,14 @@ pub struct WorkerConfig {
     /// Where the OS refuses, the field runs at normal priority.
     pub low_priority: bool,
     /// Largest share of wall-clock time spent in ordinary rounds, in `(0, 1]`: after a round
-    /// that took `d`, the next one starts no earlier than `d * (1 / duty - 1)` later. On a
-    /// machine whose cores the tracker already keeps busy, a field that works all the time
-    /// slows every frame (the tracker's thread pool hands its idle moments to the field and
-    /// gets them back only at the next scheduler tick); 0.5 halves that for half as many
-    /// rounds. 1 runs rounds back to back. Synchronous rounds and the final round ignore it.
+    /// that took `d`, the next one starts no earlier than `d * (1 / duty - 1)` later. 1 (the
+    /// default) runs rounds back to back while keyframes are pending: the field's idle priority
+    /// already gives the tracker every core it asks for. On mustard0 (2 cores) that put the
+    /// second round's poses into the track at frame ~400 instead of ~640 (ADD AUC 94.5 against
+    /// 93.5 with 0.5) at the same time per frame within the run-to-run spread (26.0 against
+    /// 24.7 ms without the field, mean of 3 runs each). Lower it on a machine where a busy field
+    /// does slow the tracker (shared caches, a hyperthread sibling). Synchronous rounds and the
+    /// final round ignore it.
     pub duty: f64,
 }
 
@@ -45,12 +52,12 @@ impl Default for WorkerConfig {
     fn default() -> Self {
         Self {
             round_every_keyframes: 5,
-            round_every: Duration::from_secs(8),
+            round_every: Duration::from_secs(1),
             min_keyframes: 3,
             manual: false,
             threads: 1,
             low_priority: true,
-            duty: 0.5,
+            duty: 1.0,
         }
     }
 }

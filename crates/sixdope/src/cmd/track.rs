@@ -237,7 +237,8 @@ pub struct FieldArgs {
     #[arg(long)]
     pub save_every_round: bool,
     /// Largest share of wall-clock time the field spends in rounds while tracking, in (0, 1]
-    /// (default 0.5): lower leaves more CPU to the tracker, 1 runs rounds back to back.
+    /// (default 1: rounds back to back while keyframes come, at idle CPU priority): lower
+    /// leaves more CPU to the tracker where a busy field slows it, for fewer rounds.
     #[arg(long, value_name = "SHARE", value_parser = parse_duty)]
     pub field_duty: Option<f64>,
     /// Leave `OUT/mesh.ply` open where no depth saw the object (its back, its underside)
