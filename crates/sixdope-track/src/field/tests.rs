@@ -608,6 +608,40 @@ fn worker_runs_rounds_and_returns_poses_without_blocking() {
     assert_eq!(got.len(), 3);
 }
 
+/// Keyframes that queue up while a round runs go into the next round together, and once the
+/// worker is told to finish it starts no more rounds: the queue goes to the final round. (The
+/// worker used to take one queued command per loop and, with a round due after every keyframe,
+/// start a round, cut short at once, for each keyframe left at the end: 4 rounds here.)
+#[test]
+fn worker_starts_no_round_per_queued_keyframe_when_finishing() {
+    let gt = gt_box();
+    let poses = views();
+    let w = FieldWorker::spawn(
+        quick(),
+        WorkerConfig {
+            round_every_keyframes: 1,
+            round_every: std::time::Duration::from_secs(600),
+            min_keyframes: 1,
+            manual: false,
+            threads: 1,
+            low_priority: false,
+            duty: 1.0,
+        },
+    );
+    let kfs: Vec<KeyframeInput> = poses
+        .iter()
+        .enumerate()
+        .take(4)
+        .map(|(i, p)| render_keyframe(&gt, i, p))
+        .collect();
+    for kf in kfs {
+        w.add_keyframe(kf).unwrap();
+    }
+    let field = w.finish(false).unwrap();
+    assert_eq!(field.num_keyframes(), 4);
+    assert!(field.rounds() <= 1, "{} rounds", field.rounds());
+}
+
 /// With `SIXDOPE_DATA` set: 8 keyframes of mustard0 with FoundationPose poses perturbed by
 /// 1 cm / 3 deg (all but the first), one round; prints time and pose-error reduction.
 #[test]

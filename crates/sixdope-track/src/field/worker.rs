@@ -146,6 +146,7 @@ impl FieldWorker {
         let shared = Arc::clone(&latest);
         let stop = Arc::new(AtomicBool::new(false));
         let stop_flag = Arc::clone(&stop);
+        let field_stop = Arc::clone(&stop);
         let handle = std::thread::Builder::new()
             .name("sixdope-field".into())
             .spawn(move || {
@@ -170,8 +171,10 @@ impl FieldWorker {
                     })
                     .flatten();
                 match pool {
-                    Some(p) => p.install(|| worker_loop(field, worker, rx, etx, shared)),
-                    None => worker_loop(field, worker, rx, etx, shared),
+                    Some(p) => {
+                        p.install(|| worker_loop(field, worker, rx, etx, shared, field_stop))
+                    }
+                    None => worker_loop(field, worker, rx, etx, shared, field_stop),
                 }
             })
             .ok();
@@ -293,6 +296,7 @@ fn worker_loop(
     rx: Receiver<Cmd>,
     events: Sender<FieldEvent>,
     latest: Arc<Mutex<Latest>>,
+    stop: Arc<AtomicBool>,
 ) -> ObjectField {
     let mut last_round = Instant::now();
     // After a dropped round, wait for N more keyframes (or T) before trying again.
@@ -334,28 +338,43 @@ fn worker_loop(
             .unwrap_or(Duration::ZERO)
             .max(rest)
             .max(Duration::from_millis(5));
-        match rx.recv_timeout(wait) {
-            Ok(Cmd::Keyframe(kf)) => {
-                let id = kf.id;
-                if let Err(e) = field.add_keyframe(*kf) {
-                    eprintln!("warning: object field skipped keyframe {id}: {e}");
-                    let _ = events.send(FieldEvent::KeyframeSkipped {
-                        id,
-                        reason: e.to_string(),
-                    });
-                }
-            }
-            Ok(Cmd::SetPose(id, p)) => {
-                field.set_keyframe_pose(id, p);
-            }
-            Ok(Cmd::RunNow(reply)) => {
-                let r = run(&mut field, &events);
-                last_round = Instant::now();
-                let _ = reply.send(r.map_err(|e| e.to_string()));
-            }
-            Ok(Cmd::Finish) => return field,
-            Err(RecvTimeoutError::Timeout) => {}
+        // Everything queued is handled before a round may start: keyframes that came while the
+        // last round ran, and the poses the tracker moved (e.g. carried with that round's
+        // result) go into the next round together, not one command per round.
+        let first = match rx.recv_timeout(wait) {
+            Ok(cmd) => Some(cmd),
+            Err(RecvTimeoutError::Timeout) => None,
             Err(RecvTimeoutError::Disconnected) => return field,
+        };
+        for cmd in first
+            .into_iter()
+            .chain(std::iter::from_fn(|| rx.try_recv().ok()))
+        {
+            match cmd {
+                Cmd::Keyframe(kf) => {
+                    let id = kf.id;
+                    if let Err(e) = field.add_keyframe(*kf) {
+                        eprintln!("warning: object field skipped keyframe {id}: {e}");
+                        let _ = events.send(FieldEvent::KeyframeSkipped {
+                            id,
+                            reason: e.to_string(),
+                        });
+                    }
+                }
+                Cmd::SetPose(id, p) => {
+                    field.set_keyframe_pose(id, p);
+                }
+                Cmd::RunNow(reply) => {
+                    let r = run(&mut field, &events);
+                    last_round = Instant::now();
+                    let _ = reply.send(r.map_err(|e| e.to_string()));
+                }
+                Cmd::Finish => return field,
+            }
+        }
+        // Stopping: the keyframes still to come go to the caller's final round.
+        if stop.load(Ordering::Relaxed) {
+            continue;
         }
         if wc.manual || field.num_keyframes() < wc.min_keyframes || field.pending_keyframes() == 0 {
             continue;

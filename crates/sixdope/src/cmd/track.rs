@@ -1358,19 +1358,18 @@ pub fn print_masks(m: Option<&MaskSummary>) {
 /// Prints what the object field did and where its outputs are.
 pub fn print_field(f: Option<&FieldSummary>, out: &Path) {
     let Some(f) = f else { return };
+    let while_tracking = match (f.first_round_s, f.first_round_done_at_s) {
+        (Some(took), Some(at)) => format!(
+            "{} refined poses applied while tracking ({} newer keyframes carried along), the first round {took:.1} s long and in the track {at:.1} s after the start",
+            f.poses_applied, f.poses_carried
+        ),
+        // The rounds of a short run may all end after its last frame: only the final round's
+        // poses are then in the outputs, none in the track.
+        _ => "no round finished while tracking (the track is the tracker's alone)".into(),
+    };
     println!(
-        "object field: {} rounds ({} dropped), {} splats, {} keyframes, {} refined poses applied ({} newer keyframes carried along), first round {} (done {} after the start), {:.1} s at the end",
-        f.rounds,
-        f.rounds_dropped,
-        f.splats,
-        f.keyframes_sent,
-        f.poses_applied,
-        f.poses_carried,
-        f.first_round_s
-            .map_or("none".into(), |t| format!("{t:.1} s")),
-        f.first_round_done_at_s
-            .map_or("-".into(), |t| format!("{t:.1} s")),
-        f.finish_s
+        "object field: {} rounds ({} dropped), {} splats, {} keyframes, {while_tracking}, {:.1} s at the end",
+        f.rounds, f.rounds_dropped, f.splats, f.keyframes_sent, f.finish_s
     );
     if !f.rounds_landed.is_empty() {
         let list: Vec<String> = f
