@@ -608,6 +608,36 @@ fn worker_runs_rounds_and_returns_poses_without_blocking() {
     assert_eq!(got.len(), 3);
 }
 
+/// The first round starts as soon as the field holds `min_keyframes`, without waiting for
+/// `round_every` or `round_every_keyframes` (it waited for either before: 600 s here).
+#[test]
+fn worker_starts_the_first_round_at_min_keyframes() {
+    let gt = gt_box();
+    let poses = views();
+    let w = FieldWorker::spawn(
+        quick(),
+        WorkerConfig {
+            round_every_keyframes: 100,
+            round_every: std::time::Duration::from_secs(600),
+            min_keyframes: 3,
+            manual: false,
+            threads: 1,
+            low_priority: false,
+            duty: 1.0,
+        },
+    );
+    for (i, p) in poses.iter().enumerate().take(3) {
+        w.add_keyframe(render_keyframe(&gt, i, p)).unwrap();
+    }
+    let t0 = Instant::now();
+    let mut got = Vec::new();
+    while got.is_empty() && t0.elapsed().as_secs() < 60 {
+        std::thread::sleep(std::time::Duration::from_millis(50));
+        got = w.poll_poses();
+    }
+    assert_eq!(got.len(), 3);
+}
+
 /// Keyframes that queue up while a round runs go into the next round together, and once the
 /// worker is told to finish it starts no more rounds: the queue goes to the final round. (The
 /// worker used to take one queued command per loop and, with a round due after every keyframe,

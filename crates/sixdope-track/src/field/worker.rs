@@ -1,5 +1,6 @@
 //! The object field in its own thread: the tracker sends keyframes over a channel and polls the
-//! refined keyframe poses without ever blocking; rounds start every N new keyframes or T seconds.
+//! refined keyframe poses without ever blocking; the first round starts once the field holds enough
+//! keyframes, later ones every N new keyframes or T seconds.
 //! [`FieldWorker::run_round_now`] gives the paper's synchronous mode (`--sync`).
 
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -18,11 +19,13 @@ use super::{FieldConfig, FieldError, KeyframeInput, ObjectField, RoundReport, re
 pub struct WorkerConfig {
     /// A round starts once this many keyframes arrived since the last one (N).
     pub round_every_keyframes: usize,
-    /// ... or when this much time passed since the last round (or since the start, for the
-    /// first) and a keyframe is pending (T). The default, 1 s, starts the first round about as
-    /// soon as [`min_keyframes`](Self::min_keyframes) are in and the later ones right after
-    /// each other while new keyframes come: an early model is worth most to the track (8 s
-    /// waited for 5 keyframes on mustard0, landing the first round at frame ~250 rather than ~205).
+    /// ... or when this much time passed since the last round and a keyframe is pending (T).
+    /// The first round waits for neither: it starts as soon as the field holds
+    /// [`min_keyframes`](Self::min_keyframes), since an early model is worth most to the track.
+    /// With the default 1 s the later rounds follow each other while new keyframes come. (8 s
+    /// and 5 keyframes landed mustard0's first round at frame ~250 rather than ~205; on the
+    /// synthetic suite, whose 300 frames take about 10 s, waiting 1 s for the first round gave
+    /// it 5 keyframes and left three of four sequences level with the tracker alone.)
     pub round_every: Duration,
     /// No round before the field holds this many keyframes.
     pub min_keyframes: usize,
@@ -298,7 +301,9 @@ fn worker_loop(
     latest: Arc<Mutex<Latest>>,
     stop: Arc<AtomicBool>,
 ) -> ObjectField {
-    let mut last_round = Instant::now();
+    // None before the first round, which is due as soon as the field holds `min_keyframes`
+    // (every keyframe wakes the loop).
+    let mut last_round: Option<Instant> = None;
     // After a dropped round, wait for N more keyframes (or T) before trying again.
     let mut threshold = wc.round_every_keyframes;
     let run = |field: &mut ObjectField, events: &Sender<FieldEvent>| {
@@ -334,7 +339,7 @@ fn worker_loop(
         let rest = resume_at.saturating_duration_since(Instant::now());
         let wait = wc
             .round_every
-            .checked_sub(last_round.elapsed())
+            .checked_sub(last_round.map_or(Duration::ZERO, |t| t.elapsed()))
             .unwrap_or(Duration::ZERO)
             .max(rest)
             .max(Duration::from_millis(5));
@@ -366,7 +371,7 @@ fn worker_loop(
                 }
                 Cmd::RunNow(reply) => {
                     let r = run(&mut field, &events);
-                    last_round = Instant::now();
+                    last_round = Some(Instant::now());
                     let _ = reply.send(r.map_err(|e| e.to_string()));
                 }
                 Cmd::Finish => return field,
@@ -379,7 +384,8 @@ fn worker_loop(
         if wc.manual || field.num_keyframes() < wc.min_keyframes || field.pending_keyframes() == 0 {
             continue;
         }
-        let due = field.pending_keyframes() >= threshold || last_round.elapsed() >= wc.round_every;
+        let due = field.pending_keyframes() >= threshold
+            || last_round.is_none_or(|t| t.elapsed() >= wc.round_every);
         if due && Instant::now() >= resume_at {
             let started = Instant::now();
             let r = run(&mut field, &events);
@@ -388,7 +394,7 @@ fn worker_loop(
                 Ok(_) => wc.round_every_keyframes,
                 Err(_) => field.pending_keyframes() + wc.round_every_keyframes,
             };
-            last_round = Instant::now();
+            last_round = Some(Instant::now());
         }
     }
 }
