@@ -392,13 +392,11 @@ impl Tracker {
             let Some(k) = self.pool.position(*id) else {
                 continue;
             };
-            let kf = &mut self.pool.keyframes[k];
-            let new = pose.inverse().se3().to_owned();
+            let old = self.pool.keyframes[k].pose;
+            self.set_keyframe_pose(*id, *pose, true)?;
             if newest.as_ref().is_none_or(|n| *id > n.0) {
-                newest = Some((*id, kf.pose, new));
+                newest = Some((*id, old, self.pool.keyframes[k].pose));
             }
-            kf.pose = new;
-            kf.fixed = true;
             out.applied += 1;
         }
         let Some((r, old, new)) = newest else {
@@ -408,12 +406,12 @@ impl Tracker {
         if (d.translation.norm() < 1e-12 && d.angle() < 1e-12) || !d.is_finite() {
             return Ok(out);
         }
-        let given: std::collections::HashSet<usize> = refined.iter().map(|(id, _)| *id).collect();
+        // The round's own keyframes were just fixed, so `!fixed` leaves them out.
         for kf in self
             .pool
             .keyframes
             .iter_mut()
-            .filter(|k| k.id > r && !k.fixed && !given.contains(&k.id))
+            .filter(|k| k.id > r && !k.fixed)
         {
             kf.pose = d * kf.pose;
             out.carried.push((kf.id, to_output(&kf.pose)));

@@ -452,6 +452,13 @@ impl ObjectField {
         self.stop = Some(flag);
     }
 
+    /// Whether the flag of [`Self::set_stop_flag`] is set.
+    pub(crate) fn stop_requested(&self) -> bool {
+        self.stop
+            .as_ref()
+            .is_some_and(|s| s.load(std::sync::atomic::Ordering::Relaxed))
+    }
+
     /// The settings.
     pub fn config(&self) -> &FieldConfig {
         &self.config

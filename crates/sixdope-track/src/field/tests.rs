@@ -552,6 +552,35 @@ fn opacity_percentile_pruning_as_specified() {
     assert_eq!(m3.len(), expected);
 }
 
+/// A worker whose rounds start on their own: every `n` keyframes, once it holds `min`
+/// (`round_every` 600 s, so never by time in a test), with `threads` field threads at normal
+/// priority (idle priority could starve beside parallel tests).
+fn automatic_worker(n: usize, min: usize, threads: usize) -> FieldWorker {
+    FieldWorker::spawn(
+        quick(),
+        WorkerConfig {
+            round_every_keyframes: n,
+            round_every: std::time::Duration::from_secs(600),
+            min_keyframes: min,
+            manual: false,
+            threads,
+            low_priority: false,
+            duty: 1.0,
+        },
+    )
+}
+
+/// The refined poses of the first round `w` reports within a minute (empty if none did).
+fn poses_within_a_minute(w: &FieldWorker) -> Vec<(usize, Se3)> {
+    let t0 = Instant::now();
+    let mut got = Vec::new();
+    while got.is_empty() && t0.elapsed().as_secs() < 60 {
+        std::thread::sleep(std::time::Duration::from_millis(50));
+        got = w.poll_poses();
+    }
+    got
+}
+
 #[test]
 fn worker_runs_rounds_and_returns_poses_without_blocking() {
     let gt = gt_box();
@@ -584,28 +613,11 @@ fn worker_runs_rounds_and_returns_poses_without_blocking() {
     assert_eq!(own.color.as_slice(), r.color.as_slice());
     assert_eq!(field.export_ply().len(), field.model().len());
     // Automatic rounds every N keyframes.
-    let w = FieldWorker::spawn(
-        quick(),
-        WorkerConfig {
-            round_every_keyframes: 3,
-            round_every: std::time::Duration::from_secs(600),
-            min_keyframes: 3,
-            manual: false,
-            threads: 2,
-            low_priority: false,
-            duty: 1.0,
-        },
-    );
+    let w = automatic_worker(3, 3, 2);
     for (i, p) in poses.iter().enumerate().take(3) {
         w.add_keyframe(render_keyframe(&gt, i, p)).unwrap();
     }
-    let t0 = Instant::now();
-    let mut got = Vec::new();
-    while got.is_empty() && t0.elapsed().as_secs() < 60 {
-        std::thread::sleep(std::time::Duration::from_millis(50));
-        got = w.poll_poses();
-    }
-    assert_eq!(got.len(), 3);
+    assert_eq!(poses_within_a_minute(&w).len(), 3);
 }
 
 /// The first round starts as soon as the field holds `min_keyframes`, without waiting for
@@ -614,28 +626,11 @@ fn worker_runs_rounds_and_returns_poses_without_blocking() {
 fn worker_starts_the_first_round_at_min_keyframes() {
     let gt = gt_box();
     let poses = views();
-    let w = FieldWorker::spawn(
-        quick(),
-        WorkerConfig {
-            round_every_keyframes: 100,
-            round_every: std::time::Duration::from_secs(600),
-            min_keyframes: 3,
-            manual: false,
-            threads: 1,
-            low_priority: false,
-            duty: 1.0,
-        },
-    );
+    let w = automatic_worker(100, 3, 1);
     for (i, p) in poses.iter().enumerate().take(3) {
         w.add_keyframe(render_keyframe(&gt, i, p)).unwrap();
     }
-    let t0 = Instant::now();
-    let mut got = Vec::new();
-    while got.is_empty() && t0.elapsed().as_secs() < 60 {
-        std::thread::sleep(std::time::Duration::from_millis(50));
-        got = w.poll_poses();
-    }
-    assert_eq!(got.len(), 3);
+    assert_eq!(poses_within_a_minute(&w).len(), 3);
 }
 
 /// Keyframes that queue up while a round runs go into the next round together, and once the
@@ -646,18 +641,7 @@ fn worker_starts_the_first_round_at_min_keyframes() {
 fn worker_starts_no_round_per_queued_keyframe_when_finishing() {
     let gt = gt_box();
     let poses = views();
-    let w = FieldWorker::spawn(
-        quick(),
-        WorkerConfig {
-            round_every_keyframes: 1,
-            round_every: std::time::Duration::from_secs(600),
-            min_keyframes: 1,
-            manual: false,
-            threads: 1,
-            low_priority: false,
-            duty: 1.0,
-        },
-    );
+    let w = automatic_worker(1, 1, 1);
     let kfs: Vec<KeyframeInput> = poses
         .iter()
         .enumerate()

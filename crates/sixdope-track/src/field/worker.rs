@@ -149,7 +149,6 @@ impl FieldWorker {
         let shared = Arc::clone(&latest);
         let stop = Arc::new(AtomicBool::new(false));
         let stop_flag = Arc::clone(&stop);
-        let field_stop = Arc::clone(&stop);
         let handle = std::thread::Builder::new()
             .name("sixdope-field".into())
             .spawn(move || {
@@ -174,10 +173,8 @@ impl FieldWorker {
                     })
                     .flatten();
                 match pool {
-                    Some(p) => {
-                        p.install(|| worker_loop(field, worker, rx, etx, shared, field_stop))
-                    }
-                    None => worker_loop(field, worker, rx, etx, shared, field_stop),
+                    Some(p) => p.install(|| worker_loop(field, worker, rx, etx, shared)),
+                    None => worker_loop(field, worker, rx, etx, shared),
                 }
             })
             .ok();
@@ -299,7 +296,6 @@ fn worker_loop(
     rx: Receiver<Cmd>,
     events: Sender<FieldEvent>,
     latest: Arc<Mutex<Latest>>,
-    stop: Arc<AtomicBool>,
 ) -> ObjectField {
     // None before the first round, which is due as soon as the field holds `min_keyframes`
     // (every keyframe wakes the loop).
@@ -378,7 +374,7 @@ fn worker_loop(
             }
         }
         // Stopping: the keyframes still to come go to the caller's final round.
-        if stop.load(Ordering::Relaxed) {
+        if field.stop_requested() {
             continue;
         }
         if wc.manual || field.num_keyframes() < wc.min_keyframes || field.pending_keyframes() == 0 {
