@@ -293,6 +293,17 @@ fn the_object_field_writes_splats_and_a_mesh_and_no_field_writes_neither() {
     assert!(r2.summary["field"].is_null());
     assert!(!out2.join("gaussians.ply").exists());
     assert!(!out2.join("mesh.ply").exists());
+    // The run's peak memory (Linux reports it): the field's keyframes, splats and mesh fusion
+    // come on top of the tracker's.
+    if cfg!(target_os = "linux") {
+        let peak = |s: &serde_json::Value| s["peak_rss_mib"].as_f64().unwrap();
+        let (with, without) = (peak(&r.summary), peak(&r2.summary));
+        assert!(
+            (10.0..4096.0).contains(&without) && with > without,
+            "peak MiB with the field {with}, without {without}"
+        );
+        assert!(r.stdout.contains("peak memory (resident)"), "{}", r.stdout);
+    }
 }
 
 #[test]

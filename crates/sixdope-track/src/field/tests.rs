@@ -282,6 +282,46 @@ fn quick() -> FieldConfig {
     }
 }
 
+/// The "memory bounded by the cap": however much densification asks for, no round
+/// leaves more than `max_splats` splats, over rounds that each grow the model from new views.
+/// The same rounds with no cap end above it (so the cap is what holds the count).
+#[test]
+fn rounds_never_exceed_the_splat_cap() {
+    let gt = gt_box();
+    let poses = views();
+    let run = |max_splats: usize| -> Vec<usize> {
+        let cfg = FieldConfig {
+            max_splats,
+            // A density step every 20 of the 60 steps, and every splat's gradient passes:
+            // densification clones or splits them all.
+            density_every: 20,
+            densify_grad: 0.0,
+            densify_until: 1.0,
+            ..quick()
+        };
+        let mut field = ObjectField::new(cfg);
+        let mut counts = Vec::new();
+        for (i, p) in poses.iter().enumerate() {
+            field.add_keyframe(render_keyframe(&gt, i, p)).unwrap();
+            if i % 3 == 2 {
+                let report = field.run_round().unwrap();
+                assert_eq!(report.splats, field.model().len());
+                counts.push(report.splats);
+            }
+        }
+        counts
+    };
+    let free = run(usize::MAX);
+    let cap = 400;
+    let capped = run(cap);
+    eprintln!("splats after each round: no cap {free:?}, cap {cap} {capped:?}");
+    assert!(
+        free.iter().any(|&n| n > cap),
+        "the rounds must want more than {cap} splats for the test to mean anything: {free:?}"
+    );
+    assert!(capped.iter().all(|&n| n <= cap), "{capped:?}");
+}
+
 #[test]
 fn rendered_depth_matches_gt_depth_with_gt_poses() {
     let gt = gt_box();

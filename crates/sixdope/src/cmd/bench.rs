@@ -230,6 +230,8 @@ pub struct Row {
     pub chamfer_icp_cm: Option<f64>,
     /// Mean tracking time per frame, milliseconds (decoding excluded).
     pub mean_ms: f64,
+    /// Peak resident memory of the run, MiB (`track`'s `peak_rss_mib`; Linux only).
+    pub peak_rss_mib: Option<f64>,
     /// Frames marked lost.
     pub lost: usize,
     /// Splats of the final object field (0 without it).
@@ -624,6 +626,7 @@ fn run_entry(
         chamfer_observed_cm: chamfer.map(|c| c.observed),
         chamfer_icp_cm: chamfer.map(|c| c.icp),
         mean_ms: run.summary.mean_ms,
+        peak_rss_mib: run.summary.peak_rss_mib,
         lost: run.summary.lost_frames.len(),
         splats: run.summary.field.as_ref().map_or(0, |f| f.splats),
         keyframe_add_mm: run
@@ -707,7 +710,7 @@ pub fn markdown(title: &str, rows: &[Row], ablation: bool) -> String {
     let cfg_head = if ablation { " configuration |" } else { "" };
     let cfg_rule = if ablation { "---|" } else { "" };
     let mut s = format!(
-        "## {title}\n\n| sequence |{cfg_head} frames | ADD-S AUC | ADD AUC | CD (cm) | CD obs (cm) | CD ICP (cm) | ms/frame | lost | KF ADD (mm) tracked / field | KF poses to tracker |\n|---|{cfg_rule}---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n"
+        "## {title}\n\n| sequence |{cfg_head} frames | ADD-S AUC | ADD AUC | CD (cm) | CD obs (cm) | CD ICP (cm) | ms/frame | peak MiB | lost | KF ADD (mm) tracked / field | KF poses to tracker |\n|---|{cfg_rule}---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n"
     );
     let repeated = rows.iter().any(|r| r.run > 1);
     for r in rows {
@@ -723,7 +726,7 @@ pub fn markdown(title: &str, rows: &[Row], ablation: bool) -> String {
         };
         if let Some(e) = &r.error {
             s.push_str(&format!(
-                "| {name} |{cfg} failed: {} | | | | | | | | | |\n",
+                "| {name} |{cfg} failed: {} | | | | | | | | | | |\n",
                 e.replace('|', "/").replace('\n', " ")
             ));
             continue;
@@ -735,7 +738,7 @@ pub fn markdown(title: &str, rows: &[Row], ablation: bool) -> String {
             .field_poses_to_tracker
             .map_or("–".to_string(), |n| n.to_string());
         s.push_str(&format!(
-            "| {name} |{cfg} {} | {} | {} | {} | {} | {} | {:.1} | {} | {kf} | {used} |\n",
+            "| {name} |{cfg} {} | {} | {} | {} | {} | {} | {:.1} | {} | {} | {kf} | {used} |\n",
             r.frames,
             fmt_opt(r.adds_auc, 2),
             fmt_opt(r.add_auc, 2),
@@ -743,6 +746,7 @@ pub fn markdown(title: &str, rows: &[Row], ablation: bool) -> String {
             fmt_opt(r.chamfer_observed_cm, 3),
             fmt_opt(r.chamfer_icp_cm, 3),
             r.mean_ms,
+            fmt_opt(r.peak_rss_mib, 0),
             r.lost
         ));
     }
@@ -765,7 +769,7 @@ pub fn markdown(title: &str, rows: &[Row], ablation: bool) -> String {
         }
     } else {
         s.push_str(&format!(
-            "| **mean** | | {} | {} | {} | {} | {} | {} | | | |\n",
+            "| **mean** | | {} | {} | {} | {} | {} | {} | | | | |\n",
             fmt_opt(mean_of(rows, |r| r.adds_auc), 2),
             fmt_opt(mean_of(rows, |r| r.add_auc), 2),
             fmt_opt(mean_of(rows, |r| r.chamfer_cm), 3),
@@ -924,6 +928,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                         chamfer_observed_cm: None,
                         chamfer_icp_cm: None,
                         mean_ms: 0.0,
+                        peak_rss_mib: None,
                         lost: 0,
                         splats: 0,
                         keyframe_add_mm: None,
@@ -978,6 +983,7 @@ mod tests {
             chamfer_observed_cm: cd.map(|c| c * 0.5),
             chamfer_icp_cm: cd.map(|c| c * 0.75),
             mean_ms: 20.0,
+            peak_rss_mib: Some(100.0),
             lost: 0,
             splats: 0,
             keyframe_add_mm: None,
@@ -1056,7 +1062,9 @@ mod tests {
         assert!((m[1].chamfer_cm.unwrap() - 0.4).abs() < 1e-12);
         let md = markdown("t", &rows, true);
         assert!(
-            md.contains("| a | basic | 10 | 80.00 | 75.00 | 0.500 | 0.250 | 0.375 | 20.0 | 0 |"),
+            md.contains(
+                "| a | basic | 10 | 80.00 | 75.00 | 0.500 | 0.250 | 0.375 | 20.0 | 100 | 0 |"
+            ),
             "{md}"
         );
         assert!(

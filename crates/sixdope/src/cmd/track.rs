@@ -497,6 +497,34 @@ pub struct Summary {
     pub realtime: Option<RealtimeSummary>,
     /// What the mask propagation did, when it ran.
     pub masks: Option<MaskSummary>,
+    /// Peak resident memory of the process during the run (`VmHWM`, Linux only; `None`
+    /// elsewhere), MiB, read when the run (the field's final round and mesh included) is done.
+    /// The keyframe pool (`KeyframeConfig::max_keyframes`) and the splat cap
+    /// (`FieldConfig::max_splats`) bound it, not the sequence's length. The peak is reset when
+    /// the run starts (`/proc/self/clear_refs`), so that each of `sixdope bench`'s sequences,
+    /// run in one process, reports its own; where the reset is refused it is the process's.
+    pub peak_rss_mib: Option<f64>,
+}
+
+/// Resets the process's peak resident set size to the current one (Linux: `5` written to
+/// `/proc/self/clear_refs`); does nothing where that is not possible.
+pub fn reset_peak_rss() {
+    let _ = std::fs::write("/proc/self/clear_refs", "5");
+}
+
+/// The process's peak resident set size (`VmHWM` in `/proc/self/status`), MiB; `None` where
+/// the system does not report it.
+pub fn peak_rss_mib() -> Option<f64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kib: f64 = line
+        .trim_start_matches("VmHWM:")
+        .trim()
+        .trim_end_matches("kB")
+        .trim()
+        .parse()
+        .ok()?;
+    Some(kib / 1024.0)
 }
 
 /// Mask propagation of a run (first mask only), as written to `summary.json`.
@@ -959,6 +987,7 @@ pub fn track_sequence_with_masks(
     } else {
         indicatif::ProgressBar::hidden()
     };
+    reset_peak_rss();
     let mut tracker = Tracker::new(opts.config);
     let mut summary = Summary {
         sequence: name,
@@ -977,6 +1006,7 @@ pub fn track_sequence_with_masks(
         field: None,
         realtime: None,
         masks: None,
+        peak_rss_mib: None,
     };
     let mut rerun = RerunSink::open(opts.rerun.as_ref())?;
     let mut field = opts
@@ -1329,6 +1359,7 @@ pub fn track_sequence_with_masks(
     if let Some(fr) = field {
         summary.field = Some(fr.finish(opts.progress));
     }
+    summary.peak_rss_mib = peak_rss_mib();
     Ok(RunOutput {
         summary,
         poses,
@@ -1540,6 +1571,9 @@ pub fn run(mut args: Args) -> anyhow::Result<()> {
         s.median_ms,
         s.mean_wall_ms
     );
+    if let Some(m) = s.peak_rss_mib {
+        println!("peak memory (resident): {m:.0} MiB");
+    }
     print_field(s.field.as_ref(), &args.out);
     print_masks(s.masks.as_ref());
     let model = match model {
