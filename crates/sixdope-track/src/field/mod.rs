@@ -88,6 +88,17 @@ pub struct FieldConfig {
     pub align_register: bool,
     /// Joint steps between Gauss-Newton passes over the trained views' poses (0: none).
     pub align_every: usize,
+    /// Most views one Gauss-Newton pass of the joint phase aligns (0: every trained view), the
+    /// least recently aligned first. Each alignment renders the view at `align_crop` a few
+    /// times (0.1-0.2 s); over every trained view, the passes grew with the keyframes: on a
+    /// synthetic box (`sixdope track ... --sync`, 40 keyframes, 22 trained views) they took
+    /// 15 of the round's 29 s, 105 alignments. With 8 (and [`Self::max_register_per_round`]
+    /// 8) that round took 13.8 s against 24.6-29.0, the rounds from 25 keyframes on 11-14 s
+    /// instead of 12-29, ADD 97.02 against 97.06; the synchronous synthetic bench
+    /// (`sixdope bench bench/synthetic.toml --sync`, 2026-12-22) mean ADD 95.96 against 95.93
+    /// (box 98.01 / 97.97, builtin can 94.60 / 94.62, cracker box 94.87 / 94.89, tomato can
+    /// 96.37 / 96.23), mean Chamfer distance 0.159 against 0.174 cm.
+    pub align_max_views: usize,
     /// Settings of the Gauss-Newton pose alignment (registration and final refinement).
     pub align: align::AlignConfig,
     /// Margin added around the mask bounding box, as a fraction of its larger side.
@@ -128,6 +139,15 @@ pub struct FieldConfig {
     /// Pose-only steps that register a newly selected view against the splats so far (on the
     /// pixels they cover) before the model grows from it.
     pub register_iterations: usize,
+    /// Most new views one round registers and trains on (0: all), the nearest to the views
+    /// already in the model first; the others are refined against the round's field like the
+    /// views not selected and are trained on in a later round. Registration costs about 0.5-1
+    /// s a view beside a busy tracker, and a round that registered every new view did not
+    /// land: on a 1200-frame synthetic box (`sixdope track`, asynchronous) the second round
+    /// began with 29 new keyframes, spent 14.7 s registering 16 of them and 17.4 s in its joint
+    /// phase, and was still running when the 28-second sequence ended; the final round, with
+    /// 48 new ones, spent its 10 s budget registering and never reached its joint phase.
+    pub max_register_per_round: usize,
     /// A new view whose median point-to-plane distance to the splats so far is below this
     /// (metres; 0: always register) keeps its tracked pose instead of being registered. A
     /// partial model is biased where it is seen from a new side, and registering against it
@@ -281,6 +301,7 @@ impl Default for FieldConfig {
             max_crop: 96,
             align_crop: 160,
             align_every: 50,
+            align_max_views: 8,
             align_register: true,
             align: align::AlignConfig::default(),
             crop_margin: 0.1,
@@ -295,6 +316,7 @@ impl Default for FieldConfig {
             refine_budget: Duration::from_secs(3),
             final_budget: Duration::from_secs(10),
             register_iterations: 30,
+            max_register_per_round: 8,
             register_skip_below: 0.001,
             hold_agreeing_views: true,
             register_skip_max_spill: 0.01,
@@ -373,7 +395,9 @@ pub(crate) struct Keyframe {
 pub struct RoundReport {
     /// Round number (1 = first).
     pub round: usize,
-    /// Ids of the keyframes trained on (after selection).
+    /// Ids of the keyframes trained on: those selected, less the new views rejected at
+    /// registration or left for a later round (out of time, failed registration,
+    /// [`FieldConfig::max_register_per_round`]).
     pub selected: Vec<usize>,
     /// Ids of the new views that kept their tracked pose at registration: they already agreed
     /// with the splats so far ([`FieldConfig::register_skip_below`]).

@@ -253,6 +253,8 @@ pub(crate) fn run_round(
     // Views whose registration failed (see below), tried once more after the others.
     let mut deferred: Vec<usize> = Vec::new();
     let mut retrying = false;
+    // New views taken up for registration (retries of deferred ones not counted again).
+    let mut attempts = 0usize;
     while !todo.is_empty() || (!retrying && !deferred.is_empty()) {
         if todo.is_empty() {
             retrying = true;
@@ -268,6 +270,13 @@ pub(crate) fn run_round(
             unregistered.append(&mut todo);
             break;
         }
+        if !first && cfg.max_register_per_round > 0 && attempts >= cfg.max_register_per_round {
+            // Enough new views for one round: the others are refined against this round's
+            // field and trained on in a later one.
+            todo.append(&mut deferred);
+            unregistered.append(&mut todo);
+            break;
+        }
         let (j, _) = todo
             .iter()
             .enumerate()
@@ -280,6 +289,9 @@ pub(crate) fn run_round(
             })
             .fold((0, f64::NEG_INFINITY), |a, b| if b.1 > a.1 { b } else { a });
         let v = todo.remove(j);
+        if !retrying {
+            attempts += 1;
+        }
         let k = &field.keyframes[v];
         // A view that already agrees with the splats so far keeps its tracked pose.
         let register = v != 0 && cfg.register_iterations > 0;
@@ -401,6 +413,7 @@ pub(crate) fn run_round(
         .copied()
         .filter(|i| !rejected.contains(i) && !unregistered.contains(i))
         .collect();
+    report.selected = selected.iter().map(|&i| field.keyframes[i].id).collect();
     debug_errors(field, "registered", &base);
     density::cap_count(&mut model, cfg.max_splats);
     let (centre, radius) =
@@ -421,6 +434,8 @@ pub(crate) fn run_round(
     let tenth = (iters / 10).max(1);
 
     let mut losses_run: Vec<f64> = Vec::with_capacity(iters);
+    // Step after which each view was last aligned by a Gauss-Newton pass (0: not yet).
+    let mut aligned_at = vec![0usize; n_kf];
     for it in 0..iters {
         if it > 0 && late_now() {
             report.warnings.push(format!(
@@ -478,7 +493,18 @@ pub(crate) fn run_round(
         {
             let cur: Vec<Se3> = (0..n_kf).map(|i| poses[i].pose(&base[i])).collect();
             debug_errors(field, "before GN", &cur);
-            for &v in selected.iter().filter(|&&v| v != 0 && !held.contains(&v)) {
+            let mut pass: Vec<usize> = selected
+                .iter()
+                .copied()
+                .filter(|&v| v != 0 && !held.contains(&v))
+                .collect();
+            if cfg.align_max_views > 0 && pass.len() > cfg.align_max_views {
+                // The least recently aligned first (stable: ties in selection order).
+                pass.sort_by_key(|&v| aligned_at[v]);
+                pass.truncate(cfg.align_max_views);
+            }
+            for &v in &pass {
+                aligned_at[v] = it + 1;
                 let p = poses[v].pose(&base[v]);
                 let g = align_pose(&model, &light, &field.keyframes[v], &p, &cfg.align)?.0;
                 base[v] = g;

@@ -322,6 +322,45 @@ fn rounds_never_exceed_the_splat_cap() {
     assert!(capped.iter().all(|&n| n <= cap), "{capped:?}");
 }
 
+/// `max_register_per_round`: a round registers and trains on at most that many new views;
+/// the others are refined against its field (every keyframe gets a pose back) and a later
+/// round trains on them.
+#[test]
+fn a_round_registers_at_most_max_register_per_round_new_views() {
+    let gt = gt_box();
+    let poses = views();
+    let mut field = ObjectField::new(FieldConfig {
+        max_register_per_round: 2,
+        ..quick()
+    });
+    for (i, p) in poses.iter().enumerate().take(2) {
+        field.add_keyframe(render_keyframe(&gt, i, p)).unwrap();
+    }
+    field.run_round().unwrap();
+    for (i, p) in poses.iter().enumerate().skip(2) {
+        field.add_keyframe(render_keyframe(&gt, i, p)).unwrap();
+    }
+    let r2 = field.run_round().unwrap();
+    let new_in = |r: &RoundReport| -> Vec<usize> {
+        r.selected.iter().copied().filter(|&id| id >= 2).collect()
+    };
+    let trained2 = new_in(&r2);
+    eprintln!("round 2 trained on {:?}", r2.selected);
+    assert!(
+        !trained2.is_empty() && trained2.len() <= 2,
+        "{:?}",
+        r2.selected
+    );
+    assert_eq!(r2.poses.len(), poses.len(), "every keyframe is refined");
+    let r3 = field.run_round().unwrap();
+    eprintln!("round 3 trained on {:?}", r3.selected);
+    assert!(
+        new_in(&r3).iter().any(|id| !trained2.contains(id)),
+        "a later round trains on the views left out: {:?}",
+        r3.selected
+    );
+}
+
 #[test]
 fn rendered_depth_matches_gt_depth_with_gt_poses() {
     let gt = gt_box();
