@@ -94,16 +94,47 @@ pub(crate) fn prepare_keyframe(
     } else {
         None
     };
+    let mask_area = kf.mask.count();
+    let camera = kf.camera;
     Ok(Keyframe {
         id,
-        camera: kf.camera,
+        camera,
         roi,
         t_cam_obj: kf.t_cam_obj,
-        mask_area: kf.mask.count(),
+        mask_area,
         target,
         fine,
-        input: kf,
+        input_origin: input_origin(&roi, cfg),
+        input: crop_input(kf, &roi, cfg),
     })
+}
+
+/// Full-image pixel at the input crop's `(0, 0)`: `roi`'s corner moved back to a multiple of
+/// [`FieldConfig::init_stride`], so that the crop's strided initialisation samples the same
+/// pixels as the whole frame's.
+fn input_origin(roi: &Roi, cfg: &FieldConfig) -> (usize, usize) {
+    let s = cfg.init_stride.max(1);
+    (roi.x0 - roi.x0 % s, roi.y0 - roi.y0 % s)
+}
+
+/// `kf` cut to the full-resolution extent of `roi` (the mask's bounding box plus margin; the
+/// corner at [`input_origin`]), with the crop's intrinsics: all that initialisation and the
+/// mesh's colours read of a keyframe after its targets are made. The whole frame cost 2.5 MB
+/// a keyframe (640x480 colour, depth and mask), the crop a fraction of that: peak memory of a
+/// 1200-frame synthetic box with 80 keyframes (`sixdope track`) 540 MiB against 685, of
+/// mustard0 218 against 248, outputs unchanged (`sixdope bench bench/synthetic.toml --only
+/// builtin-can --sync`: `gaussians.ply`, `mesh.ply` and the poses byte for byte).
+fn crop_input(kf: KeyframeInput, roi: &Roi, cfg: &FieldConfig) -> KeyframeInput {
+    let (x0, y0) = input_origin(roi, cfg);
+    let (w, h) = (roi.x0 + roi.width - x0, roi.y0 + roi.height - y0);
+    KeyframeInput {
+        id: kf.id,
+        rgb: Image::from_fn(w, h, |x, y| kf.rgb[(x0 + x, y0 + y)]),
+        depth: Image::from_fn(w, h, |x, y| kf.depth[(x0 + x, y0 + y)]),
+        mask: Image::from_fn(w, h, |x, y| kf.mask[(x0 + x, y0 + y)]),
+        camera: kf.camera.crop(x0, y0, w, h),
+        t_cam_obj: kf.t_cam_obj,
+    }
 }
 
 /// The training target of `kf` at the resolution of `roi`: colour averaged over each rendered
@@ -174,7 +205,7 @@ pub(crate) fn keyframe_cloud(k: &Keyframe, cfg: &FieldConfig) -> PointCloud {
     let mask = erode(&k.input.mask, 2);
     let c = PointCloud::from_depth(
         &k.input.depth,
-        &k.camera,
+        &k.input.camera,
         Some(&mask),
         Some(&k.input.rgb),
         cfg.init_stride,

@@ -386,8 +386,11 @@ pub(crate) struct Keyframe {
     /// A finer crop and its target for the Gauss-Newton pose alignment
     /// ([`FieldConfig::align_crop`]), when finer than the training crop.
     pub fine: Option<(Roi, loss::Target)>,
-    /// Full-resolution input, kept for initialisation of new splats.
+    /// Full-resolution input cut to the crop (`roi` at scale 1; its `camera` is the crop's),
+    /// kept for initialisation of new splats and the mesh's colours.
     pub input: KeyframeInput,
+    /// Pixel of the full image at the input crop's `(0, 0)`.
+    pub input_origin: (usize, usize),
 }
 
 /// What a round did.
@@ -614,10 +617,15 @@ impl ObjectField {
             let r = self.render(&k.camera, &k.t_cam_obj, Some(roi))?;
             let camera = k.camera.crop(roi.x0, roi.y0, roi.width, roi.height);
             let (w, h) = r.alpha.size();
+            let (iw, ih) = k.input.rgb.size();
             let rgb = Image::from_fn(w, h, |x, y| {
                 let (xx, yy) = (
-                    (roi.x0 + x).min(k.camera.width - 1),
-                    (roi.y0 + y).min(k.camera.height - 1),
+                    (roi.x0 + x)
+                        .saturating_sub(k.input_origin.0)
+                        .min(iw.saturating_sub(1)),
+                    (roi.y0 + y)
+                        .saturating_sub(k.input_origin.1)
+                        .min(ih.saturating_sub(1)),
                 );
                 k.input.rgb[(xx, yy)]
             });
