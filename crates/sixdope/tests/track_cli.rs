@@ -193,6 +193,9 @@ fn demo_runs_with_no_files() {
     assert!(stdout.contains(&out.display().to_string()));
     assert_eq!(std::fs::read_dir(out.join("poses")).unwrap().count(), 20);
     assert!(out.join("summary.json").is_file() && out.join("gt_poses").is_dir());
+    if cfg!(target_os = "linux") {
+        assert!(stdout.contains("peak memory (resident)"), "{stdout}");
+    }
 }
 
 /// Real data (skipped without `SIXDOPE_DATA`): the YCB-Video clip 0001, cracker box, 20 frames.

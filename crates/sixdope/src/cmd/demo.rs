@@ -11,8 +11,8 @@ use sixdope_synth::{ModelSpec, NoiseLevel, SynthConfig, SynthSequence};
 use sixdope_track::TrackerConfig;
 
 use super::track::{
-    FieldArgs, RunOptions, evaluate, print_field, print_masks, report, track_sequence,
-    write_summary,
+    FieldArgs, RunOptions, evaluate, print_field, print_masks, print_peak_memory, report,
+    track_sequence, write_summary,
 };
 
 /// Arguments of `sixdope demo`.
@@ -115,6 +115,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         s.mean_ms,
         s.mean_wall_ms
     );
+    print_peak_memory(s.peak_rss_mib);
     print_field(s.field.as_ref(), &out);
     print_masks(s.masks.as_ref());
     let rep = evaluate(points, &run.gt, &run.poses)?;

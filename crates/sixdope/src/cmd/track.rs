@@ -1368,6 +1368,14 @@ pub fn track_sequence_with_masks(
     })
 }
 
+/// Prints the run's peak resident memory ([`Summary::peak_rss_mib`]; nothing where the system
+/// does not report it).
+pub fn print_peak_memory(peak_rss_mib: Option<f64>) {
+    if let Some(m) = peak_rss_mib {
+        println!("peak memory (resident): {m:.0} MiB");
+    }
+}
+
 /// Prints what the mask propagation did (nothing when it was off).
 pub fn print_masks(m: Option<&MaskSummary>) {
     let Some(m) = m else { return };
@@ -1571,9 +1579,7 @@ pub fn run(mut args: Args) -> anyhow::Result<()> {
         s.median_ms,
         s.mean_wall_ms
     );
-    if let Some(m) = s.peak_rss_mib {
-        println!("peak memory (resident): {m:.0} MiB");
-    }
+    print_peak_memory(s.peak_rss_mib);
     print_field(s.field.as_ref(), &args.out);
     print_masks(s.masks.as_ref());
     let model = match model {
