@@ -260,20 +260,19 @@ pub(crate) fn run_round(
             retrying = true;
             todo.append(&mut deferred);
         }
-        if late_now() {
-            // Out of time: the views not registered yet stay out of this round.
+        // Out of time, or enough new views for one round: the views not registered yet stay
+        // out of this round (refined against its field, trained on in a later one).
+        let out_of_time = late_now();
+        let enough =
+            !first && cfg.max_register_per_round > 0 && attempts >= cfg.max_register_per_round;
+        if out_of_time || enough {
             todo.append(&mut deferred);
-            report.warnings.push(format!(
-                "{} views not registered: round out of time",
-                todo.len()
-            ));
-            unregistered.append(&mut todo);
-            break;
-        }
-        if !first && cfg.max_register_per_round > 0 && attempts >= cfg.max_register_per_round {
-            // Enough new views for one round: the others are refined against this round's
-            // field and trained on in a later one.
-            todo.append(&mut deferred);
+            if out_of_time {
+                report.warnings.push(format!(
+                    "{} views not registered: round out of time",
+                    todo.len()
+                ));
+            }
             unregistered.append(&mut todo);
             break;
         }
