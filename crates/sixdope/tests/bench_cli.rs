@@ -168,3 +168,45 @@ fn a_failing_entry_is_a_row_and_the_suite_goes_on() {
     assert!(rows[1]["error"].is_null());
     assert!(md.contains("| missing | failed:"), "{md}");
 }
+
+/// `--realtime FPS`: each sequence is replayed at camera rate, and the table and `bench.json`
+/// carry what the tracker kept up with, the same figures as the run's own `summary.json`.
+#[test]
+fn realtime_runs_report_dropped_frames_and_latency() {
+    let dir = tempfile::tempdir().unwrap();
+    let suite = write_suite(dir.path(), 8);
+    let out = dir.path().join("out");
+    let (md, json) = bench(
+        &["--no-field", "--no-report", "--realtime", "30"],
+        &suite,
+        &out,
+    );
+    let rows = json["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), 1);
+    assert_eq!(json["realtime_fps"], 30.0);
+    let rt = &summary(&out.join("box"))["realtime"];
+    assert_eq!(rows[0]["dropped"], rt["dropped"]);
+    assert_eq!(rows[0]["latency_ms"], rt["mean_latency_ms"]);
+    assert!(rows[0]["latency_ms"].as_f64().unwrap() > 0.0);
+    assert!(md.contains("| dropped | latency ms |"), "{md}");
+    assert!(
+        md.contains("Live use: frames released at 30 per second"),
+        "{md}"
+    );
+    // A rate that is no rate is refused before anything runs.
+    let o = Command::new(exe())
+        .arg("bench")
+        .arg(&suite)
+        .arg("--out")
+        .arg(dir.path().join("bad"))
+        .args(["--no-field", "--realtime", "0", "--quiet"])
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("--realtime"),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(!dir.path().join("bad").exists());
+}

@@ -63,6 +63,12 @@ pub struct Args {
     /// metrics over the runs (the asynchronous field makes runs differ).
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..))]
     pub repeat: u32,
+    /// Live use: release each sequence's frames at FPS frames per wall-clock second as a camera
+    /// would (`track --realtime`); the tracker takes the newest frame and drops the others,
+    /// and the field gets only the CPU the tracker leaves. The table adds the frames dropped
+    /// and the mean latency; ADD and ADD-S are over the frames processed.
+    #[arg(long, value_name = "FPS", value_parser = super::track::frame_rate, allow_negative_numbers = true)]
+    pub realtime: Option<f64>,
     #[command(flatten)]
     pub field: FieldArgs,
     /// Do not write a `report.html` per run.
@@ -244,6 +250,10 @@ pub struct Row {
     /// rounds that end after the last frame refine the keyframes and the mesh but not a
     /// tracked pose, so with 0 the ADD equals the tracker's alone.
     pub field_poses_to_tracker: Option<usize>,
+    /// With `--realtime`: frames the tracker dropped because newer ones had been released.
+    pub dropped: Option<usize>,
+    /// With `--realtime`: mean time from a frame's release to its pose, milliseconds.
+    pub latency_ms: Option<f64>,
     /// Why a metric is missing (e.g. the Chamfer distance failed), if any.
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub notes: Vec<String>,
@@ -309,6 +319,8 @@ pub struct SpreadRow {
     pub add_auc: Option<Spread>,
     /// Mean ADD of the keyframe poses after the field's refinement, mm.
     pub keyframe_refined_mm: Option<Spread>,
+    /// Frames dropped (`--realtime`).
+    pub dropped: Option<Spread>,
 }
 
 /// The spread of every sequence and configuration that ran more than once without error, in
@@ -336,6 +348,7 @@ pub fn spreads(rows: &[Row]) -> Vec<SpreadRow> {
                 adds_auc: Spread::of(&values(&|r| r.adds_auc)),
                 add_auc: Spread::of(&values(&|r| r.add_auc)),
                 keyframe_refined_mm: Spread::of(&values(&|r| r.keyframe_add_mm.map(|k| k[1]))),
+                dropped: Spread::of(&values(&|r| r.dropped.map(|n| n as f64))),
             })
         })
         .collect()
@@ -563,7 +576,7 @@ fn run_entry(
         progress: !args.quiet,
         field: config.field_args(&args.field).options(),
         rerun: None,
-        realtime: None,
+        realtime: args.realtime,
     };
     // A previous run into the same folder must not lend this one its model (a tracker-only
     // run writes none, and the Chamfer distance and report read these files).
@@ -636,6 +649,8 @@ fn run_entry(
             .and_then(|f| f.keyframe_add.as_ref())
             .map(|k| [k.tracked_mm, k.refined_mm]),
         field_poses_to_tracker: run.summary.field.as_ref().map(|f| f.poses_applied),
+        dropped: run.summary.realtime.as_ref().map(|r| r.dropped),
+        latency_ms: run.summary.realtime.as_ref().map(|r| r.mean_latency_ms),
         notes,
         error: None,
     })
@@ -709,8 +724,15 @@ pub fn means(rows: &[Row]) -> Vec<MeanRow> {
 pub fn markdown(title: &str, rows: &[Row], ablation: bool) -> String {
     let cfg_head = if ablation { " configuration |" } else { "" };
     let cfg_rule = if ablation { "---|" } else { "" };
+    // Live-use runs (`--realtime`) add what the tracker kept up with.
+    let live = rows.iter().any(|r| r.dropped.is_some());
+    let (live_head, live_rule, live_blank) = if live {
+        (" dropped | latency ms |", "---:|---:|", " | |")
+    } else {
+        ("", "", "")
+    };
     let mut s = format!(
-        "## {title}\n\n| sequence |{cfg_head} frames | ADD-S AUC | ADD AUC | CD (cm) | CD obs (cm) | CD ICP (cm) | ms/frame | peak MiB | lost | KF ADD (mm) tracked / field | KF poses to tracker |\n|---|{cfg_rule}---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n"
+        "## {title}\n\n| sequence |{cfg_head} frames | ADD-S AUC | ADD AUC | CD (cm) | CD obs (cm) | CD ICP (cm) | ms/frame | peak MiB | lost | KF ADD (mm) tracked / field | KF poses to tracker |{live_head}\n|---|{cfg_rule}---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|{live_rule}\n"
     );
     let repeated = rows.iter().any(|r| r.run > 1);
     for r in rows {
@@ -726,7 +748,7 @@ pub fn markdown(title: &str, rows: &[Row], ablation: bool) -> String {
         };
         if let Some(e) = &r.error {
             s.push_str(&format!(
-                "| {name} |{cfg} failed: {} | | | | | | | | | | |\n",
+                "| {name} |{cfg} failed: {} | | | | | | | | | | |{live_blank}\n",
                 e.replace('|', "/").replace('\n', " ")
             ));
             continue;
@@ -737,8 +759,17 @@ pub fn markdown(title: &str, rows: &[Row], ablation: bool) -> String {
         let used = r
             .field_poses_to_tracker
             .map_or("–".to_string(), |n| n.to_string());
+        let live_cells = if live {
+            format!(
+                " {} | {} |",
+                r.dropped.map_or("–".to_string(), |n| n.to_string()),
+                fmt_opt(r.latency_ms, 0)
+            )
+        } else {
+            String::new()
+        };
         s.push_str(&format!(
-            "| {name} |{cfg} {} | {} | {} | {} | {} | {} | {:.1} | {} | {} | {kf} | {used} |\n",
+            "| {name} |{cfg} {} | {} | {} | {} | {} | {} | {:.1} | {} | {} | {kf} | {used} |{live_cells}\n",
             r.frames,
             fmt_opt(r.adds_auc, 2),
             fmt_opt(r.add_auc, 2),
@@ -769,7 +800,7 @@ pub fn markdown(title: &str, rows: &[Row], ablation: bool) -> String {
         }
     } else {
         s.push_str(&format!(
-            "| **mean** | | {} | {} | {} | {} | {} | {} | | | | |\n",
+            "| **mean** | | {} | {} | {} | {} | {} | {} | | | | |{live_blank}\n",
             fmt_opt(mean_of(rows, |r| r.adds_auc), 2),
             fmt_opt(mean_of(rows, |r| r.add_auc), 2),
             fmt_opt(mean_of(rows, |r| r.chamfer_cm), 3),
@@ -786,12 +817,22 @@ pub fn markdown(title: &str, rows: &[Row], ablation: bool) -> String {
                 |x| format!("{:.d$} ({:.d$}–{:.d$})", x.mean, x.min, x.max),
             )
         };
-        s.push_str(
-            "\n### Spread over runs: mean (min–max)\n\n| sequence | configuration | runs | ADD-S AUC | ADD AUC | KF ADD field (mm) |\n|---|---|---:|---:|---:|---:|\n",
-        );
+        let (live_head, live_rule) = if live {
+            (" dropped |", "---:|")
+        } else {
+            ("", "")
+        };
+        s.push_str(&format!(
+            "\n### Spread over runs: mean (min–max)\n\n| sequence | configuration | runs | ADD-S AUC | ADD AUC | KF ADD field (mm) |{live_head}\n|---|---|---:|---:|---:|---:|{live_rule}\n",
+        ));
         for r in spread {
+            let dropped = if live {
+                format!(" {} |", f(r.dropped, 1))
+            } else {
+                String::new()
+            };
             s.push_str(&format!(
-                "| {} | {} | {} | {} | {} | {} |\n",
+                "| {} | {} | {} | {} | {} | {} |{dropped}\n",
                 r.sequence,
                 r.config.label(),
                 r.runs,
@@ -819,7 +860,14 @@ fn write_tables(
         format!("Configuration: {}. ", Config::of_args(&args.field).label())
     };
     let md = format!(
-        "{md}\n{config}Field mode: {mode}.{}\n",
+        "{md}\n{config}Field mode: {mode}.{}{}\n",
+        match args.realtime {
+            Some(fps) => format!(
+                " Live use: frames released at {fps} per second, the newest taken and the \
+                 others dropped; ADD and ADD-S over the frames processed."
+            ),
+            None => String::new(),
+        },
         match args.max_frames {
             Some(m) => format!(" At most {m} frames per sequence."),
             None => String::new(),
@@ -832,6 +880,7 @@ fn write_tables(
         "field_mode": mode,
         "ablation": args.ablation,
         "max_frames": args.max_frames,
+        "realtime_fps": args.realtime,
         "repeat": args.repeat,
         "rows": rows,
         "means": means(rows),
@@ -933,6 +982,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                         splats: 0,
                         keyframe_add_mm: None,
                         field_poses_to_tracker: None,
+                        dropped: None,
+                        latency_ms: None,
                         notes: Vec::new(),
                         error: Some(format!("{err:#}")),
                     }
@@ -988,9 +1039,42 @@ mod tests {
             splats: 0,
             keyframe_add_mm: None,
             field_poses_to_tracker: None,
+            dropped: None,
+            latency_ms: None,
             notes: Vec::new(),
             error: None,
         }
+    }
+
+    /// Live-use rows (`--realtime`) add the dropped frames and the latency, every line of the
+    /// table (header, rule, rows, a failed row, the mean) keeps the same number of cells, and
+    /// repeated runs get the spread of the dropped frames.
+    #[test]
+    fn live_rows_add_dropped_frames_and_latency_in_every_line() {
+        let live = |run: u32, dropped: usize| Row {
+            run,
+            dropped: Some(dropped),
+            latency_ms: Some(31.4),
+            ..row("a", Config::Full, 90.0, None)
+        };
+        let mut failed = row("b", Config::Full, 0.0, None);
+        failed.error = Some("boom".into());
+        let md = markdown("t", &[live(1, 7), live(2, 3), failed], false);
+        assert!(md.contains("| dropped | latency ms |"), "{md}");
+        assert!(md.contains("| 7 | 31 |"), "{md}");
+        let (table, spread) = md.split_once("### Spread").expect("two runs: a spread");
+        let cells: Vec<usize> = table
+            .lines()
+            .filter(|l| l.starts_with('|'))
+            .map(|l| l.matches('|').count())
+            .collect();
+        assert_eq!(cells.len(), 6, "{md}");
+        assert!(cells.iter().all(|&c| c == cells[0]), "{cells:?}\n{md}");
+        assert!(spread.contains("| dropped |"), "{md}");
+        assert!(spread.contains("| 5.0 (3.0–7.0) |"), "{md}");
+        // Without live rows the columns are not there.
+        let md = markdown("t", &[row("a", Config::Full, 90.0, None)], false);
+        assert!(!md.contains("dropped"), "{md}");
     }
 
     #[test]

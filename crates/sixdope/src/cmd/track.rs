@@ -104,7 +104,7 @@ pub struct Args {
     pub rerun_addr: Option<String>,
     /// Release the frames at FPS frames per wall-clock second as a camera would: the tracker
     /// always takes the newest frame and the others are dropped (figures in `summary.json`).
-    #[arg(long, value_name = "FPS")]
+    #[arg(long, value_name = "FPS", value_parser = frame_rate, allow_negative_numbers = true)]
     pub realtime: Option<f64>,
     /// No progress bar.
     #[arg(long)]
@@ -704,6 +704,17 @@ pub struct RunOptions {
     /// Release frames at this rate (frames per second) as a camera would; the tracker takes the
     /// newest and the rest are dropped (`None`: every frame, as fast as it goes).
     pub realtime: Option<f64>,
+}
+
+/// Parses `--realtime FPS`: a finite rate above zero, frames per second.
+pub(crate) fn frame_rate(s: &str) -> Result<f64, String> {
+    let v: f64 = s.parse().map_err(|_| format!("`{s}` is not a number"))?;
+    if !v.is_finite() || v <= 0.0 {
+        return Err(format!(
+            "the rate must be a finite number of frames per second above 0, got {s}"
+        ));
+    }
+    Ok(v)
 }
 
 /// What a `--realtime FPS` run kept up with, as written to `summary.json`.
