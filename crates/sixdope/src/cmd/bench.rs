@@ -817,13 +817,13 @@ pub fn markdown(title: &str, rows: &[Row], ablation: bool) -> String {
                 |x| format!("{:.d$} ({:.d$}–{:.d$})", x.mean, x.min, x.max),
             )
         };
-        let (live_head, live_rule) = if live {
+        let (spread_head, spread_rule) = if live {
             (" dropped |", "---:|")
         } else {
             ("", "")
         };
         s.push_str(&format!(
-            "\n### Spread over runs: mean (min–max)\n\n| sequence | configuration | runs | ADD-S AUC | ADD AUC | KF ADD field (mm) |{live_head}\n|---|---|---:|---:|---:|---:|{live_rule}\n",
+            "\n### Spread over runs: mean (min–max)\n\n| sequence | configuration | runs | ADD-S AUC | ADD AUC | KF ADD field (mm) |{spread_head}\n|---|---|---:|---:|---:|---:|{spread_rule}\n",
         ));
         for r in spread {
             let dropped = if live {
