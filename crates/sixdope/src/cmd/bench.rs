@@ -1202,4 +1202,39 @@ mod tests {
         assert_eq!(s.sequences.len(), 1);
         assert!(toml::from_str::<Suite>("[[sequence]]\nname = \"a\"\nbogus = 1\n").is_err());
     }
+
+    /// The suites shipped in `bench/` parse, name every sequence once (each writes
+    /// `OUT/<name>/`), give each a `path` or a `synth` (not both), and their synthetic entries on
+    /// built-in models make a valid generator configuration (the others need `SIXDOPE_DATA`).
+    #[test]
+    fn shipped_suites_are_valid() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../bench");
+        let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
+            .expect("bench/ exists")
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.extension().is_some_and(|x| x == "toml"))
+            .collect();
+        files.sort();
+        assert!(files.len() >= 3, "suites found: {files:?}");
+        for f in &files {
+            let text = std::fs::read_to_string(f).expect("readable");
+            let suite: Suite = toml::from_str(&text).unwrap_or_else(|e| panic!("{f:?}: {e}"));
+            assert!(!suite.sequences.is_empty(), "{f:?} lists no sequence");
+            let mut names: Vec<&str> = suite.sequences.iter().map(|e| e.name.as_str()).collect();
+            names.sort_unstable();
+            let n = names.len();
+            names.dedup();
+            assert_eq!(names.len(), n, "{f:?} names a sequence twice");
+            for e in &suite.sequences {
+                assert!(
+                    e.path.is_some() != e.synth.is_some(),
+                    "{f:?}: `{}` needs exactly one of `path` and `synth`",
+                    e.name
+                );
+                if let Some(s) = e.synth.as_ref().filter(|s| s.model.starts_with("builtin:")) {
+                    synth_config(s, &dir).unwrap_or_else(|err| panic!("{f:?}: {}: {err}", e.name));
+                }
+            }
+        }
+    }
 }
