@@ -118,11 +118,12 @@ fn input_origin(roi: &Roi, cfg: &FieldConfig) -> (usize, usize) {
 
 /// `kf` cut to the full-resolution extent of `roi` (the mask's bounding box plus margin; the
 /// corner at `(x0, y0)`, from [`input_origin`]), with the crop's intrinsics: all that
-/// initialisation and the mesh's colours read of a keyframe after its targets are made. The whole frame cost 2.5 MB
-/// a keyframe (640x480 colour, depth and mask), the crop a fraction of that: peak memory of a
-/// 1200-frame synthetic box with 80 keyframes (`sixdope track`) 540 MiB against 685, of
-/// mustard0 218 against 248, outputs unchanged (`sixdope bench bench/synthetic.toml --only
-/// builtin-can --sync`: `gaussians.ply`, `mesh.ply` and the poses byte for byte).
+/// initialisation and the mesh's colours read of a keyframe after its targets are made. The
+/// whole frame cost 2.5 MB a keyframe (640x480 colour, depth and mask), the crop a fraction of
+/// that: peak memory of a 1200-frame synthetic box with 80 keyframes (`sixdope track`) 540 MiB
+/// against 685, of mustard0 218 against 248, outputs unchanged (`sixdope bench
+/// bench/synthetic.toml --only builtin-can --sync`: `gaussians.ply`, `mesh.ply` and the poses
+/// byte for byte).
 fn crop_input(kf: KeyframeInput, roi: &Roi, (x0, y0): (usize, usize)) -> KeyframeInput {
     let (w, h) = (roi.x0 + roi.width - x0, roi.y0 + roi.height - y0);
     KeyframeInput {

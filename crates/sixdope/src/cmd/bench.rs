@@ -433,11 +433,27 @@ struct Opened {
     gt_mesh: Option<TriMesh>,
 }
 
-fn open_entry(e: &SuiteEntry, base: &Path) -> anyhow::Result<Opened> {
+/// Where a suite entry's frames come from.
+enum Source<'a> {
+    /// A sequence folder (`path`, before expansion).
+    Folder(&'a str),
+    /// Generated in-process (`synth`).
+    Synth(&'a SynthEntry),
+}
+
+/// The entry's source: exactly one of `path` and `synth`.
+fn source(e: &SuiteEntry) -> anyhow::Result<Source<'_>> {
     match (&e.path, &e.synth) {
         (Some(_), Some(_)) => anyhow::bail!("`{}` has both `path` and `synth`", e.name),
         (None, None) => anyhow::bail!("`{}` needs `path` or `synth`", e.name),
-        (None, Some(s)) => {
+        (None, Some(s)) => Ok(Source::Synth(s)),
+        (Some(p), None) => Ok(Source::Folder(p)),
+    }
+}
+
+fn open_entry(e: &SuiteEntry, base: &Path) -> anyhow::Result<Opened> {
+    match source(e)? {
+        Source::Synth(s) => {
             let cfg = synth_config(s, base)?;
             let seq = sixdope_synth::SynthSequence::new(&cfg)?;
             let points = seq.synthesizer().model_points();
@@ -451,7 +467,7 @@ fn open_entry(e: &SuiteEntry, base: &Path) -> anyhow::Result<Opened> {
                 gt_mesh,
             })
         }
-        (Some(p), None) => {
+        Source::Folder(p) => {
             let dir = resolve(base, p)?;
             let opts = OpenOptions {
                 format: e
@@ -1226,12 +1242,10 @@ mod tests {
             names.dedup();
             assert_eq!(names.len(), n, "{f:?} names a sequence twice");
             for e in &suite.sequences {
-                assert!(
-                    e.path.is_some() != e.synth.is_some(),
-                    "{f:?}: `{}` needs exactly one of `path` and `synth`",
-                    e.name
-                );
-                if let Some(s) = e.synth.as_ref().filter(|s| s.model.starts_with("builtin:")) {
+                let src = source(e).unwrap_or_else(|err| panic!("{f:?}: {err}"));
+                if let Source::Synth(s) = src
+                    && s.model.starts_with("builtin:")
+                {
                     synth_config(s, &dir).unwrap_or_else(|err| panic!("{f:?}: {}: {err}", e.name));
                 }
             }
