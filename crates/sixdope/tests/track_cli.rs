@@ -339,6 +339,18 @@ fn realtime_mode_counts_processed_and_dropped_frames() {
     assert_eq!(rt2["dropped"], 0, "{rt2}");
     let hz = rt2["effective_hz"].as_f64().unwrap();
     assert!(hz > 2.0 && hz < 6.0, "{rt2}");
+    // A rate too low for a frame period (it overflowed a Duration and panicked the frame thread)
+    // is refused at parsing, before anything is written.
+    let out3 = tmp.path().join("too_slow");
+    let r3 = track(&seq, &out3, &["--no-field", "--realtime", "1e-300"]);
+    assert!(!r3.ok, "{}", r3.stdout);
+    assert!(
+        r3.stderr.contains("--realtime") && r3.stderr.contains("too low"),
+        "{}",
+        r3.stderr
+    );
+    assert!(!r3.stderr.contains("panicked"), "{}", r3.stderr);
+    assert!(!out3.exists());
 }
 
 #[cfg(not(feature = "rerun"))]

@@ -81,6 +81,24 @@ impl Source for ReplaySource {
     }
 }
 
+/// The time between two frames at `fps` frames per second: what [`RealtimeSource::new`] accepts
+/// as a rate (a command line can check a rate with it before opening anything). Fails on a
+/// non-finite rate, one at or below 0, and one so low that a frame period overflows a
+/// [`Duration`] (below about 5e-20 frames per second).
+pub fn frame_period(fps: f64) -> Result<Duration, IoError> {
+    if !(fps.is_finite() && fps > 0.0) {
+        return Err(IoError::Invalid(format!(
+            "the rate must be a finite number of frames per second above 0, got {fps}"
+        )));
+    }
+    Duration::try_from_secs_f64(1.0 / fps).map_err(|_| {
+        IoError::Invalid(format!(
+            "a rate of {fps} frames per second is too low: one frame would take longer than a \
+             Duration holds"
+        ))
+    })
+}
+
 /// Releases the frames of a recorded sequence at `fps` frames per wall-clock second, starting at
 /// the first call of [`Source::next_frame`]; each call returns the newest released frame not yet
 /// delivered (waiting for the next release when there is none) and drops the older ones.
@@ -101,15 +119,10 @@ impl RealtimeSource {
     /// Releases `seq`'s frames at `indices` at `fps` frames per second. Fails on a non-positive
     /// or non-finite rate.
     pub fn new(seq: Box<dyn Sequence>, indices: Vec<usize>, fps: f64) -> Result<Self, IoError> {
-        if !(fps.is_finite() && fps > 0.0) {
-            return Err(IoError::Invalid(format!(
-                "realtime rate must be a positive number of frames per second, got {fps}"
-            )));
-        }
         Ok(Self {
             seq,
             indices,
-            period: Duration::from_secs_f64(1.0 / fps),
+            period: frame_period(fps)?,
             start: None,
             next: 0,
             dropped: 0,
@@ -321,5 +334,8 @@ mod tests {
         assert!(t0.elapsed() >= Duration::from_millis(99));
         assert!(RealtimeSource::new(Box::new(Tiny(1)), vec![0], 0.0).is_err());
         assert!(RealtimeSource::new(Box::new(Tiny(1)), vec![0], f64::NAN).is_err());
+        // A rate whose frame period overflows a Duration is refused, not a panic.
+        assert!(RealtimeSource::new(Box::new(Tiny(1)), vec![0], 1e-300).is_err());
+        assert_eq!(frame_period(40.0).ok(), Some(Duration::from_millis(25)));
     }
 }

@@ -451,6 +451,28 @@ fn source(e: &SuiteEntry) -> anyhow::Result<Source<'_>> {
     }
 }
 
+/// Checks a whole suite before anything runs: it lists a sequence, every entry has one source
+/// ([`source`]), and no two entries write the same output folder (`OUT/<name>/`, the name with
+/// [`sanitize`]d characters: `a b` and `a_b` collide), which would replace one run's files with
+/// the other's while both rows stay in the table.
+fn check_suite(suite: &Suite) -> anyhow::Result<()> {
+    if suite.sequences.is_empty() {
+        anyhow::bail!("the suite lists no `[[sequence]]`");
+    }
+    let mut seen: std::collections::HashMap<String, &str> = std::collections::HashMap::new();
+    for e in &suite.sequences {
+        source(e)?;
+        if let Some(first) = seen.insert(sanitize(&e.name), &e.name) {
+            anyhow::bail!(
+                "sequences `{first}` and `{}` would both write OUT/{}/: give them distinct names",
+                e.name,
+                sanitize(&e.name)
+            );
+        }
+    }
+    Ok(())
+}
+
 fn open_entry(e: &SuiteEntry, base: &Path) -> anyhow::Result<Opened> {
     match source(e)? {
         Source::Synth(s) => {
@@ -913,6 +935,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .with_context(|| format!("cannot read suite {}", args.suite.display()))?;
     let suite: Suite = toml::from_str(&text)
         .with_context(|| format!("cannot parse suite {}", args.suite.display()))?;
+    check_suite(&suite).with_context(|| format!("suite {}", args.suite.display()))?;
     let base = args
         .suite
         .parent()
@@ -1219,9 +1242,34 @@ mod tests {
         assert!(toml::from_str::<Suite>("[[sequence]]\nname = \"a\"\nbogus = 1\n").is_err());
     }
 
-    /// The suites shipped in `bench/` parse, name every sequence once (each writes
-    /// `OUT/<name>/`), give each a `path` or a `synth` (not both), and their synthetic entries on
-    /// built-in models make a valid generator configuration (the others need `SIXDOPE_DATA`).
+    /// The suites shipped in `bench/` parse, pass [`check_suite`] (one source per entry, no two
+    /// entries writing the same `OUT/<name>/`), and their synthetic entries on built-in models
+    /// make a valid generator configuration (the others need `SIXDOPE_DATA`).
+    /// A suite with two entries that write the same folder, with no source, or with no entry at
+    /// all is refused before anything runs, naming what is wrong.
+    #[test]
+    fn suites_with_colliding_names_or_no_source_are_refused() {
+        let parse = |t: &str| -> Suite { toml::from_str(t).expect("parses") };
+        let synth = "synth = { model = \"builtin:box\", frames = 5 }";
+        let twice = parse(&format!(
+            "[[sequence]]\nname = \"a b\"\n{synth}\n[[sequence]]\nname = \"a_b\"\n{synth}\n"
+        ));
+        let err = format!("{:#}", check_suite(&twice).unwrap_err());
+        assert!(
+            err.contains("`a b` and `a_b`") && err.contains("OUT/a_b/"),
+            "{err}"
+        );
+        let none = parse("[[sequence]]\nname = \"x\"\n");
+        let err = format!("{:#}", check_suite(&none).unwrap_err());
+        assert!(err.contains("needs `path` or `synth`"), "{err}");
+        let empty = parse("name = \"nothing\"\n");
+        assert!(check_suite(&empty).is_err());
+        let fine = parse(&format!(
+            "[[sequence]]\nname = \"a\"\n{synth}\n[[sequence]]\nname = \"b\"\n{synth}\n"
+        ));
+        check_suite(&fine).expect("distinct names");
+    }
+
     #[test]
     fn shipped_suites_are_valid() {
         let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../bench");
@@ -1235,15 +1283,9 @@ mod tests {
         for f in &files {
             let text = std::fs::read_to_string(f).expect("readable");
             let suite: Suite = toml::from_str(&text).unwrap_or_else(|e| panic!("{f:?}: {e}"));
-            assert!(!suite.sequences.is_empty(), "{f:?} lists no sequence");
-            let mut names: Vec<&str> = suite.sequences.iter().map(|e| e.name.as_str()).collect();
-            names.sort_unstable();
-            let n = names.len();
-            names.dedup();
-            assert_eq!(names.len(), n, "{f:?} names a sequence twice");
+            check_suite(&suite).unwrap_or_else(|err| panic!("{f:?}: {err:#}"));
             for e in &suite.sequences {
-                let src = source(e).unwrap_or_else(|err| panic!("{f:?}: {err}"));
-                if let Source::Synth(s) = src
+                if let Ok(Source::Synth(s)) = source(e)
                     && s.model.starts_with("builtin:")
                 {
                     synth_config(s, &dir).unwrap_or_else(|err| panic!("{f:?}: {}: {err}", e.name));

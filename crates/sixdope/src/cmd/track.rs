@@ -709,11 +709,7 @@ pub struct RunOptions {
 /// Parses `--realtime FPS`: a finite rate above zero, frames per second.
 pub(crate) fn frame_rate(s: &str) -> Result<f64, String> {
     let v: f64 = s.parse().map_err(|_| format!("`{s}` is not a number"))?;
-    if !v.is_finite() || v <= 0.0 {
-        return Err(format!(
-            "the rate must be a finite number of frames per second above 0, got {s}"
-        ));
-    }
+    sixdope_io::source::frame_period(v).map_err(|e| e.to_string())?;
     Ok(v)
 }
 
