@@ -74,6 +74,17 @@ pub struct TrackerConfig {
     /// keyframes tried and, within this many lost frames, seeds a dense-only re-localization
     /// (which must then reach `keyframe_min_support`). 0 turns the prediction off.
     pub lost_predict_frames: usize,
+    /// More starts for that dense-only re-localization: the last velocity applied for this
+    /// multiple of the lost frames instead of all of them (0: the last good pose itself). How
+    /// the object moved while it was hidden is not known, and the dense alignment converges only
+    /// from near the pose: each start is aligned and the best-supported one is kept (the plain
+    /// prediction unless another is better by `alt_support_margin`; it must still reach
+    /// `keyframe_min_support`). The synthetic can of `bench/synthetic-seeds.toml` seed 11,
+    /// hidden for frames 119-130: from the prediction the alignment reached support 0.59 (below
+    /// 0.60), the tracker stayed lost for 86 frames and ended at ADD AUC 75.25; from the last
+    /// good pose 0.91 (half the motion 0.89, three quarters 0.84, 1.25x and 1.5x 0.00), and the
+    /// sequence ends at 96.50. Empty: the prediction only.
+    pub reloc_motion_scales: &'static [f64],
     /// Feature residuals in the pose graph are weighted by the product of the two ends'
     /// [`crate::ransac::frontal_weight`] with this power (0 = unweighted): keypoints seen
     /// obliquely on curved surfaces lag the true motion.
@@ -157,6 +168,7 @@ impl Default for TrackerConfig {
             guided_radius: 25.0,
             reloc_dense_only: false,
             lost_predict_frames: 40,
+            reloc_motion_scales: &[0.0, 0.5, 0.75, 1.25, 1.5],
             feature_frontal_power: 2.0,
             global_keyframes: false,
             loop_min_inliers: 15,
@@ -212,6 +224,12 @@ pub struct FrameInput<'a> {
     pub mask: Option<&'a Image<bool>>,
     /// Intrinsics.
     pub camera: &'a PinholeCamera,
+}
+
+/// `last` moved on by the frame-to-frame motion `vel` (a left increment of `T_obj_cam`) for
+/// `steps` frames.
+fn extrapolate(last: Se3, vel: Se3, steps: usize) -> Se3 {
+    (0..steps).fold(last, |p, _| vel * p)
 }
 
 /// What [`Tracker::apply_refined_keyframes`] did.
@@ -448,11 +466,35 @@ impl Tracker {
         if n > self.cfg.lost_predict_frames {
             return None;
         }
-        let mut p = last;
-        for _ in 0..n {
-            p = vel * p;
+        Some(extrapolate(last, vel, n))
+    }
+
+    /// While lost and within the prediction's reach: the other starts of a dense-only
+    /// re-localization, the last good pose moved on by the last velocity for each
+    /// [`TrackerConfig::reloc_motion_scales`] multiple of the lost frames (the prediction's own
+    /// step count and repeats left out).
+    fn lost_motion_starts(&self) -> Vec<Se3> {
+        let (Some(last), Some(vel)) = (self.last_good, self.velocity) else {
+            return Vec::new();
+        };
+        let n = self.lost_frames + 1;
+        if n > self.cfg.lost_predict_frames {
+            return Vec::new();
         }
-        Some(p)
+        let mut steps: Vec<usize> = self
+            .cfg
+            .reloc_motion_scales
+            .iter()
+            .filter(|s| s.is_finite() && **s >= 0.0)
+            .map(|s| (n as f64 * s).round() as usize)
+            .filter(|&k| k != n)
+            .collect();
+        steps.sort_unstable();
+        steps.dedup();
+        steps
+            .into_iter()
+            .map(|k| extrapolate(last, vel, k))
+            .collect()
     }
 
     fn lost(&mut self, t0: Instant, reason: String) -> TrackResult {
@@ -566,24 +608,27 @@ impl Tracker {
         // (texture-poor frames); after a loss, from the last good pose, and then the result must
         // be better supported to count.
         let mut min_support = self.cfg.min_support;
-        // A second start for the graph (the previous pose) when the first is a prediction.
-        let mut alt_init: Option<Se3> = None;
+        // More starts for the graph when the first is a prediction: the previous pose, or after
+        // a loss other guesses of the motion while the object was hidden.
+        let mut alt_inits: Vec<Se3> = Vec::new();
         let (mut init_pose, _, mut prev_edge) = match init {
             Some(x) => x,
             None => match (&self.prev, was_lost, self.last_good) {
                 (Some((_, p)), false, _) => match self.velocity {
                     Some(v) if self.cfg.predict_without_features => {
-                        alt_init = Some(*p);
+                        alt_inits.push(*p);
                         (v * *p, 0, None)
                     }
                     _ => (*p, 0, None),
                 },
                 (_, true, Some(p)) if self.cfg.reloc_dense_only => {
                     min_support = self.cfg.keyframe_min_support;
+                    alt_inits = self.lost_motion_starts();
                     (pose_pred.unwrap_or(p), 0, None)
                 }
                 (_, true, _) if pose_pred.is_some() => {
                     min_support = self.cfg.keyframe_min_support;
+                    alt_inits = self.lost_motion_starts();
                     (pose_pred.unwrap_or_default(), 0, None)
                 }
                 (_, true, _) => {
@@ -600,7 +645,7 @@ impl Tracker {
         {
             init_pose = p;
             prev_edge = None;
-            alt_init = None;
+            alt_inits.clear();
             reanchored = true;
         }
         // 2. Keyframes for the graph, by visibility from the initial pose.
@@ -721,22 +766,25 @@ impl Tracker {
             }
         });
         let mut report = optimize_with_prior(&mut nodes, &edges, &pairs, &self.cfg.graph, prior);
-        if let Some(alt) = alt_init {
+        if !alt_inits.is_empty() {
             // The constant-velocity prediction may be wrong (the motion changed while features
-            // were missing, e.g. under an occluder): also try from the previous pose, and keep
-            // that when the depth clearly supports it better.
-            let s0 = report.support.first().copied().unwrap_or(0.0);
-            {
-                let first = nodes[0].pose;
+            // were missing, e.g. under an occluder): also try from the other starts, and keep one
+            // when the depth clearly supports it better than the best so far.
+            let mut best = (
+                report.support.first().copied().unwrap_or(0.0),
+                nodes[0].pose,
+            );
+            for alt in alt_inits {
                 nodes[0].pose = alt;
                 let prior = prior.map(|p| PosePrior { pose: alt, ..p });
                 let rep2 = optimize_with_prior(&mut nodes, &edges, &pairs, &self.cfg.graph, prior);
-                if rep2.support.first().copied().unwrap_or(0.0) > s0 + self.cfg.alt_support_margin {
+                let s2 = rep2.support.first().copied().unwrap_or(0.0);
+                if s2 > best.0 + self.cfg.alt_support_margin {
+                    best = (s2, nodes[0].pose);
                     report = rep2;
-                } else {
-                    nodes[0].pose = first;
                 }
             }
+            nodes[0].pose = best.1;
         }
         let ms_opt = t_opt.elapsed().as_secs_f64() * 1e3;
         let t_graph = Instant::now();

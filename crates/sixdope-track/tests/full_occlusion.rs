@@ -78,3 +78,84 @@ fn fully_occluded_frames_are_lost_and_the_pose_recovers_within_five_frames() {
     println!("re-localized at frame {at}, {} after the return", at - b);
     assert!(at < b + 5);
 }
+
+/// Tracks frames 0-19 of a box turning 3 degrees per frame, hides it for 12 frames (empty mask),
+/// and shows frame 19 again (the object stopped while hidden) in a flat grey image: no features,
+/// so only a dense-only re-localization can find it. Returns the status of that frame and its
+/// ADD error (metres).
+fn return_after_a_stop(cfg: TrackerConfig) -> (TrackStatus, f64) {
+    let synth = Synthesizer::new(&SynthConfig {
+        frames: 20,
+        seed: 5,
+        speed_deg: 3.0,
+        ..Default::default()
+    })
+    .unwrap();
+    let camera = synth.camera();
+    let points: Vec<Vec3> = synth.model_points().into_iter().step_by(4).collect();
+    let mut tracker = Tracker::new(cfg);
+    let mut t_model_trk = Se3::identity();
+    for i in 0..20 {
+        let f = synth.frame(i);
+        let r = tracker.process(&FrameInput {
+            index: i,
+            rgb: &f.rgb,
+            depth: &f.depth,
+            mask: Some(&f.mask),
+            camera: &camera,
+        });
+        assert_ne!(r.status, TrackStatus::Lost, "frame {i}");
+        if i == 0 {
+            t_model_trk = f.pose.se3().inverse() * *r.pose.se3();
+        }
+    }
+    let last = synth.frame(19);
+    let hidden = sixdope_geom::Image::filled(camera.width, camera.height, false);
+    for i in 20..32 {
+        let r = tracker.process(&FrameInput {
+            index: i,
+            rgb: &last.rgb,
+            depth: &last.depth,
+            mask: Some(&hidden),
+            camera: &camera,
+        });
+        assert_eq!(r.status, TrackStatus::Lost, "frame {i} is hidden");
+    }
+    let grey = sixdope_geom::Image::filled(camera.width, camera.height, [128u8; 3]);
+    let r = tracker.process(&FrameInput {
+        index: 32,
+        rgb: &grey,
+        depth: &last.depth,
+        mask: Some(&last.mask),
+        camera: &camera,
+    });
+    let err = add_error(r.pose.se3(), last.pose.se3(), &t_model_trk, &points);
+    println!(
+        "return: {} ({}), error {:.2} mm",
+        r.status.as_str(),
+        r.reason.as_deref().unwrap_or(""),
+        err * 1e3
+    );
+    (r.status, err)
+}
+
+/// The object stops while hidden: the constant-velocity prediction puts it 39 degrees past
+/// where it is, too far for the dense alignment; the start at the last good pose
+/// ([`TrackerConfig::reloc_motion_scales`] 0) finds it. With the prediction alone the frame
+/// stays lost.
+#[test]
+fn an_object_that_stopped_while_hidden_is_relocalized_from_the_last_good_pose() {
+    let (status, err) = return_after_a_stop(TrackerConfig::default());
+    assert_eq!(status, TrackStatus::Relocalized);
+    assert!(err < 0.005, "{:.2} mm", err * 1e3);
+    let only_prediction = TrackerConfig {
+        reloc_motion_scales: &[],
+        ..TrackerConfig::default()
+    };
+    let (status, err) = return_after_a_stop(only_prediction);
+    assert!(
+        status == TrackStatus::Lost || err > 0.02,
+        "the prediction alone found it: {status:?}, {:.2} mm",
+        err * 1e3
+    );
+}
