@@ -17,6 +17,22 @@ fn add_error(tracked: &Se3, gt: &Se3, t_model_trk: &Se3, points: &[Vec3]) -> f64
         / points.len() as f64
 }
 
+/// Tracks synthetic frame `f` as frame `index`, with its own mask.
+fn track_frame(
+    tracker: &mut Tracker,
+    index: usize,
+    f: &sixdope_synth::SynthFrame,
+    camera: &sixdope_geom::PinholeCamera,
+) -> sixdope_track::TrackResult {
+    tracker.process(&FrameInput {
+        index,
+        rgb: &f.rgb,
+        depth: &f.depth,
+        mask: Some(&f.mask),
+        camera,
+    })
+}
+
 #[test]
 fn fully_occluded_frames_are_lost_and_the_pose_recovers_within_five_frames() {
     // 1 degree per frame: the object turns ~32 degrees between its last view before the hand
@@ -39,13 +55,7 @@ fn fully_occluded_frames_are_lost_and_the_pose_recovers_within_five_frames() {
     let mut recovered_at = None;
     for i in 0..cfg.frames {
         let f = synth.frame(i);
-        let r = tracker.process(&FrameInput {
-            index: i,
-            rgb: &f.rgb,
-            depth: &f.depth,
-            mask: Some(&f.mask),
-            camera: &camera,
-        });
+        let r = track_frame(&mut tracker, i, &f, &camera);
         let gt = f.pose.se3().to_owned();
         let tracked = r.pose.se3().to_owned();
         if i == 0 {
@@ -90,20 +100,14 @@ fn return_after_a_stop(cfg: TrackerConfig) -> (TrackStatus, f64) {
         speed_deg: 3.0,
         ..Default::default()
     })
-    .unwrap();
+    .expect("a valid synthetic configuration");
     let camera = synth.camera();
     let points: Vec<Vec3> = synth.model_points().into_iter().step_by(4).collect();
     let mut tracker = Tracker::new(cfg);
     let mut t_model_trk = Se3::identity();
     for i in 0..20 {
         let f = synth.frame(i);
-        let r = tracker.process(&FrameInput {
-            index: i,
-            rgb: &f.rgb,
-            depth: &f.depth,
-            mask: Some(&f.mask),
-            camera: &camera,
-        });
+        let r = track_frame(&mut tracker, i, &f, &camera);
         assert_ne!(r.status, TrackStatus::Lost, "frame {i}");
         if i == 0 {
             t_model_trk = f.pose.se3().inverse() * *r.pose.se3();
