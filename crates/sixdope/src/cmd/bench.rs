@@ -20,8 +20,8 @@
 //! synth = { model = "builtin:box", frames = 300, seed = 1, speed_deg = 3.0, occluders = 1, noise = "realsense" }
 //! ```
 //!
-//! (`synth` also takes `motion`, `width` and `height`; `mesh` is another name of `gt_mesh`; a
-//! synthetic entry's GT mesh is the generator's model unless given.)
+//! (`synth` also takes `motion`, `full_occlusion = [A, B]`, `width` and `height`; `mesh` is
+//! another name of `gt_mesh`; a synthetic entry's GT mesh is the generator's model unless given.)
 //!
 //! By default every sequence runs with the full system (tracker and object field, so that the
 //! fused `mesh.ply` gives a Chamfer distance); `--no-field` gives a quick tracker-only table and
@@ -199,6 +199,10 @@ struct SynthEntry {
     noise: Option<String>,
     #[serde(default)]
     motion: Option<String>,
+    /// Frames `[A, B]` (A included, B excluded) during which a hand hides the object
+    /// completely, as `sixdope synth --full-occlusion A:B`.
+    #[serde(default)]
+    full_occlusion: Option<[usize; 2]>,
     /// Image width, pixels (the height is 3/4 of it unless given).
     #[serde(default)]
     width: Option<usize>,
@@ -414,6 +418,9 @@ fn synth_config(e: &SynthEntry, base: &Path) -> anyhow::Result<sixdope_synth::Sy
     }
     if let Some(v) = &e.motion {
         c.motion = v.parse().map_err(anyhow::Error::msg)?;
+    }
+    if let Some([a, b]) = e.full_occlusion {
+        c.full_occlusion = Some((a, b));
     }
     if let Some(w) = e.width {
         c.width = w;
