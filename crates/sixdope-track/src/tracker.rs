@@ -458,15 +458,20 @@ impl Tracker {
         Ok(out)
     }
 
-    /// While lost: the last good pose moved on by the last velocity for the frames lost so far
-    /// (at most `lost_predict_frames`, `None` beyond that or without a velocity).
-    fn predicted_while_lost(&self) -> Option<Se3> {
+    /// While lost and within the prediction's reach (at most `lost_predict_frames`): the last
+    /// good pose, the last velocity and the frames lost so far; `None` beyond that or without a
+    /// velocity.
+    fn lost_motion(&self) -> Option<(Se3, Se3, usize)> {
         let (last, vel) = (self.last_good?, self.velocity?);
         let n = self.lost_frames + 1;
-        if n > self.cfg.lost_predict_frames {
-            return None;
-        }
-        Some(extrapolate(last, vel, n))
+        (n <= self.cfg.lost_predict_frames).then_some((last, vel, n))
+    }
+
+    /// While lost: the last good pose moved on by the last velocity for the frames lost so far
+    /// ([`Self::lost_motion`]).
+    fn predicted_while_lost(&self) -> Option<Se3> {
+        self.lost_motion()
+            .map(|(last, vel, n)| extrapolate(last, vel, n))
     }
 
     /// While lost and within the prediction's reach: the other starts of a dense-only
@@ -474,13 +479,9 @@ impl Tracker {
     /// [`TrackerConfig::reloc_motion_scales`] multiple of the lost frames (the prediction's own
     /// step count and repeats left out).
     fn lost_motion_starts(&self) -> Vec<Se3> {
-        let (Some(last), Some(vel)) = (self.last_good, self.velocity) else {
+        let Some((last, vel, n)) = self.lost_motion() else {
             return Vec::new();
         };
-        let n = self.lost_frames + 1;
-        if n > self.cfg.lost_predict_frames {
-            return Vec::new();
-        }
         let mut steps: Vec<usize> = self
             .cfg
             .reloc_motion_scales

@@ -116,8 +116,8 @@ pub struct RealtimeSource {
 }
 
 impl RealtimeSource {
-    /// Releases `seq`'s frames at `indices` at `fps` frames per second. Fails on a non-positive
-    /// or non-finite rate.
+    /// Releases `seq`'s frames at `indices` at `fps` frames per second. Fails on a rate that
+    /// [`frame_period`] refuses.
     pub fn new(seq: Box<dyn Sequence>, indices: Vec<usize>, fps: f64) -> Result<Self, IoError> {
         Ok(Self {
             seq,

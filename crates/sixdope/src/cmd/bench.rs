@@ -1249,9 +1249,6 @@ mod tests {
         assert!(toml::from_str::<Suite>("[[sequence]]\nname = \"a\"\nbogus = 1\n").is_err());
     }
 
-    /// The suites shipped in `bench/` parse, pass [`check_suite`] (one source per entry, no two
-    /// entries writing the same `OUT/<name>/`), and their synthetic entries on built-in models
-    /// make a valid generator configuration (the others need `SIXDOPE_DATA`).
     /// A suite with two entries that write the same folder, with no source, or with no entry at
     /// all is refused before anything runs, naming what is wrong.
     #[test]
@@ -1277,6 +1274,9 @@ mod tests {
         check_suite(&fine).expect("distinct names");
     }
 
+    /// The suites shipped in `bench/` parse, pass [`check_suite`] (one source per entry, no two
+    /// entries writing the same `OUT/<name>/`), and their synthetic entries on built-in models
+    /// make a valid generator configuration (the others need `SIXDOPE_DATA`).
     #[test]
     fn shipped_suites_are_valid() {
         let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../bench");

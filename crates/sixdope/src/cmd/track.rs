@@ -706,7 +706,8 @@ pub struct RunOptions {
     pub realtime: Option<f64>,
 }
 
-/// Parses `--realtime FPS`: a finite rate above zero, frames per second.
+/// Parses `--realtime FPS`: frames per second, a rate [`sixdope_io::source::frame_period`]
+/// accepts (finite, above zero, not so low that a frame period overflows).
 pub(crate) fn frame_rate(s: &str) -> Result<f64, String> {
     let v: f64 = s.parse().map_err(|_| format!("`{s}` is not a number"))?;
     sixdope_io::source::frame_period(v).map_err(|e| e.to_string())?;
