@@ -31,7 +31,10 @@
 //! pose learning rates, registration, alignment or refinement; what the splats alone make of
 //! the start poses), `--bias` (after the last round, the model's signed depth offset at the
 //! true poses against the noise-free depth: medians of `depth / alpha` and of the median
-//! depth, positive behind the surface).
+//! depth, positive behind the surface), `--no-pose-adam` (no Adam pose steps at registration,
+//! in the joint phase or in the refinement: `FieldConfig::pose_adam_*` off, the Gauss-Newton
+//! alignment alone moves the poses), `--median-depth` (`align.median_depth`: the alignment's
+//! rendered surface from the median depth).
 //!
 //! Measured (2026-12-18, the defaults, 4 seeds): 2.00 mm / 0.50 deg -> 2.31 mm / 0.42 deg, the
 //! camera-z error going from -0.13 to -1.08 mm (the model lies inside the surface and pulls
@@ -231,6 +234,12 @@ fn parse() -> Result<Args, String> {
             "--sh-degree" => a.field.sh_degree = num(value()?)? as u8,
             "--lr-rest" => a.field.lr.f_rest = num(value()?)?,
             "--bias" => a.bias = true,
+            "--no-pose-adam" => {
+                a.field.pose_adam_register = false;
+                a.field.pose_adam_joint = false;
+                a.field.pose_adam_refine = false;
+            }
+            "--median-depth" => a.field.align.median_depth = true,
             "--freeze" => {
                 let f = &mut a.field;
                 (f.pose_lr_translation, f.pose_lr_rotation) = (0.0, 0.0);

@@ -69,6 +69,14 @@ pub struct AlignConfig {
     pub max_step_translation: f64,
     /// ... and rotation (radians).
     pub max_step_rotation: f64,
+    /// Take a pixel's rendered surface point from the render's median depth (where the
+    /// accumulated opacity crosses one half) instead of the blended `depth / alpha`. Training
+    /// with colour leaves `depth / alpha` a fraction of a millimetre behind the surface (see
+    /// `examples/field_floor.rs`), the median depth less so; off by default because on real
+    /// data it has not helped (mustard0, `SIXDOPE_DATA=$D sixdope bench bench/shared.toml
+    /// --only mustard0`, 2026-12-25, a temporary switch: ADD 94.40 against 94.41-94.54 over
+    /// three default runs, refined keyframes 3.38 mm against 2.81-2.94).
+    pub median_depth: bool,
 }
 
 impl Default for AlignConfig {
@@ -84,6 +92,7 @@ impl Default for AlignConfig {
             miss_cost: 0.0,
             max_step_translation: 0.02,
             max_step_rotation: 0.1,
+            median_depth: false,
         }
     }
 }
@@ -156,8 +165,13 @@ fn rendered_point(
     view: &sixdope_geom::PinholeCamera,
     (x, y): (usize, usize),
     a: f64,
+    median: bool,
 ) -> Option<(f64, Vec3)> {
-    let dr = out.depth[(x, y)] / a;
+    let dr = if median {
+        out.median_depth[(x, y)]
+    } else {
+        out.depth[(x, y)] / a
+    };
     (dr.is_finite() && dr > 0.0).then(|| (dr, view.unproject(x as f64, y as f64, dr)))
 }
 
@@ -226,8 +240,8 @@ fn build(out: &RenderOutput, t: &Target, cam: &RenderCamera, cfg: &AlignConfig) 
             if cfg.sigma_alpha > 0.0 && x > 0 && y > 0 && x + 1 < w && y + 1 < h && a > 0.05 {
                 let gx = 0.5 * (out.alpha[(x + 1, y)] - out.alpha[(x - 1, y)]);
                 let gy = 0.5 * (out.alpha[(x, y + 1)] - out.alpha[(x, y - 1)]);
-                if let Some((_, v)) =
-                    rendered_point(out, &view, (x, y), a).filter(|_| gx != 0.0 || gy != 0.0)
+                if let Some((_, v)) = rendered_point(out, &view, (x, y), a, cfg.median_depth)
+                    .filter(|_| gx != 0.0 || gy != 0.0)
                 {
                     let j = image_jacobian(gx, gy, &v, &view) / cfg.sigma_alpha;
                     let m = if t.mask[(x, y)] { 1.0 } else { 0.0 };
@@ -251,7 +265,7 @@ fn build(out: &RenderOutput, t: &Target, cam: &RenderCamera, cfg: &AlignConfig) 
                 }
                 continue;
             }
-            let Some((dr, v)) = rendered_point(out, &view, (x, y), a) else {
+            let Some((dr, v)) = rendered_point(out, &view, (x, y), a, cfg.median_depth) else {
                 continue;
             };
             let n = Vec3::from(out.normal[(x, y)]);
@@ -419,7 +433,7 @@ pub(crate) fn agreement(
             if !t.mask[(x, y)] || dt <= 0.0 {
                 continue;
             }
-            let Some((dr, v)) = rendered_point(&out, &view, (x, y), a) else {
+            let Some((dr, v)) = rendered_point(&out, &view, (x, y), a, false) else {
                 continue;
             };
             let n = Vec3::from(out.normal[(x, y)]);

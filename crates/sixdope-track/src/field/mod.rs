@@ -225,6 +225,36 @@ pub struct FieldConfig {
     /// 91.76 against 95.59 / 91.83, Chamfer distance 0.362 against 0.372 cm. At 0.01 the can's
     /// light had not grown to its size by the end of the run (tomato can ADD 95.99).
     pub lr_light: f64,
+    /// Adam steps on a new view's pose at its registration (before its Gauss-Newton
+    /// alignment); off, only the alignment registers it.
+    ///
+    /// The three `pose_adam_*` switches take Adam's pose steps out of a round (registration,
+    /// joint phase, refinement of new views), leaving the poses to the Gauss-Newton alignment.
+    /// All stay on: on the synthetic data the Adam steps pull the views towards their cameras
+    /// (`examples/field_floor.rs`), but on real depth they carry the corrections. Measured on
+    /// 2026-12-25 (with a temporary switch in the command line, not kept): mustard0
+    /// (`SIXDOPE_DATA=$D sixdope bench bench/shared.toml --only mustard0`, asynchronous) gave
+    /// ADD 94.54, 94.41 and 94.45 with all on (refined keyframes 2.81-2.94 mm), 93.23 with
+    /// all off (4.98 mm), 93.64 without them at registration (3.87 mm), 94.33 without them
+    /// in the joint phase (2.93 mm), 94.22 without them in the refinement (3.37 mm). The
+    /// synchronous synthetic bench (`sixdope bench bench/synthetic.toml --sync`, one run each)
+    /// gained only with the joint phase's off, [`align::AlignConfig::median_depth`] and
+    /// `max_crop` 192 together: mean ADD 96.26 against 95.96 (box 98.02 / 98.02, builtin can
+    /// 95.89 / 94.60, cracker box 94.47 / 94.87, tomato-soup can 96.66 / 96.37; `--no-field`
+    /// 95.59), Chamfer distance 0.113 against 0.158 cm; each of the three alone gave 95.51
+    /// (joint off), 95.77 (crop 192), and all Adam off with the median depth 95.76 at crop 96,
+    /// 96.13 at 192 (94.90 with the colour residual off as well). That combination costs
+    /// mustard0 half a point (ADD 93.88 / 93.92 in two runs, refined keyframes 3.33-3.42 mm),
+    /// and its slower rounds land none of the box's refined poses in the asynchronous
+    /// synthetic bench (all off, median, 192: mean ADD 95.58 against 95.77 default).
+    pub pose_adam_register: bool,
+    /// Adam steps on the trained views' poses in the joint phase (see
+    /// [`Self::pose_adam_register`]).
+    pub pose_adam_joint: bool,
+    /// Adam steps on the new views' poses in the final refinement against the frozen field
+    /// (see [`Self::pose_adam_register`]); the views of earlier rounds get the Gauss-Newton
+    /// alignment alone either way.
+    pub pose_adam_refine: bool,
     /// Pose learning rate of the translation part, metres per step (0 freezes the poses).
     pub pose_lr_translation: f64,
     /// Pose learning rate of the rotation part, radians per step.
@@ -332,6 +362,9 @@ impl Default for FieldConfig {
             },
             sh_degree: 0,
             lr_light: 0.03,
+            pose_adam_register: true,
+            pose_adam_joint: true,
+            pose_adam_refine: true,
             pose_lr_translation: 1e-3,
             pose_lr_rotation: 4e-3,
             loss: LossWeights::default(),

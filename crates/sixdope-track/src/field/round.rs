@@ -330,7 +330,11 @@ pub(crate) fn run_round(
                 &base[v],
                 &reg_wts,
                 &centre,
-                cfg.register_iterations,
+                if cfg.pose_adam_register {
+                    cfg.register_iterations
+                } else {
+                    0
+                },
                 (cfg.pose_lr_translation, cfg.pose_lr_rotation),
             )?;
             base[v] = p;
@@ -473,7 +477,7 @@ pub(crate) fn run_round(
         stats.add(&grads.splats).map_err(diverged)?;
         adam.step(&mut model, &grads.splats).map_err(diverged)?;
         step_light(&mut light, &mut light_adam, &grads.light, cfg.lr_light)?;
-        if v != 0 && frac >= POSE_WARMUP && !held.contains(&v) {
+        if cfg.pose_adam_joint && v != 0 && frac >= POSE_WARMUP && !held.contains(&v) {
             poses[v].step(
                 &grads.camera,
                 cfg.pose_lr_translation * decay,
@@ -589,7 +593,7 @@ pub(crate) fn run_round(
         }
         let gn = cfg.align.iterations > 0;
         // Keyframes refined in an earlier round are near their optimum: Gauss-Newton alone.
-        let adam_iters = if gn && i < new_from {
+        let adam_iters = if (gn && i < new_from) || !cfg.pose_adam_refine {
             0
         } else {
             cfg.refine_iterations

@@ -282,6 +282,42 @@ fn quick() -> FieldConfig {
     }
 }
 
+/// The `pose_adam_*` switches gate every Adam pose step of a round: with them off and the
+/// Gauss-Newton alignment off too (`align.iterations` 0), perturbed views come out of a round
+/// at their start poses (measured: the largest change 3e-8, in metres or radians); with them on
+/// (alignment still off), the round moves them (the largest change 0.028).
+#[test]
+fn without_adam_pose_steps_or_alignment_a_round_moves_no_pose() {
+    let run = |adam: bool| -> f64 {
+        let (mut field, _) = perturbed_field(11);
+        field.config = FieldConfig {
+            pose_adam_register: adam,
+            pose_adam_joint: adam,
+            pose_adam_refine: adam,
+            align: super::align::AlignConfig {
+                iterations: 0,
+                ..FieldConfig::default().align
+            },
+            ..quick()
+        };
+        let start = field.keyframe_poses();
+        let report = field.run_round().unwrap();
+        start
+            .iter()
+            .map(|(id, p)| {
+                let (_, q) = report.poses.iter().find(|(j, _)| j == id).unwrap();
+                let (t, r) = pose_error(q, p);
+                t.max(r)
+            })
+            .fold(0.0, f64::max)
+    };
+    let (frozen, moved) = (run(false), run(true));
+    eprintln!("largest pose change: {frozen:e} without Adam, {moved:e} with");
+    // (Rounding only: the held pose passes through the round's pose parametrisation.)
+    assert!(frozen < 1e-6, "{frozen:e}");
+    assert!(moved > 1e-4, "{moved:e}");
+}
+
 /// The "memory bounded by the cap": however much densification asks for, no round
 /// leaves more than `max_splats` splats, over rounds that each grow the model from new views.
 /// The same rounds with no cap end above it (so the cap is what holds the count).
@@ -859,6 +895,54 @@ fn gauss_newton_alignment_against_gt_splats_recovers_the_pose() {
             "{name}: {after:?}"
         );
     }
+}
+
+/// Depth-only Gauss-Newton against the GT splats, the views' depth being the box's true surface
+/// (not the splats' own render): the splats' blended `depth / alpha` departs from the box where
+/// surfels of two faces overlap at its edges, their median depth much less, so with
+/// [`super::align::AlignConfig::median_depth`] the alignment lands closer to the true poses
+/// (measured: 2.00 mm / 1.00 deg -> 1.02 mm / 0.68 deg from `depth / alpha`, 0.49 mm / 0.27
+/// deg from the median depth).
+#[test]
+fn median_depth_alignment_follows_the_true_surface_closer_than_blended_depth() {
+    let gt = gt_box();
+    let poses = views();
+    let cfg = FieldConfig::default();
+    let blended = super::align::AlignConfig {
+        sigma_color: 0.0,
+        sigma_alpha: 0.0,
+        ..cfg.align
+    };
+    let median = super::align::AlignConfig {
+        median_depth: true,
+        ..blended
+    };
+    let mut errors = Vec::new();
+    for ac in [blended, median] {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(21);
+        let mut after = (0.0, 0.0);
+        for (i, p) in poses.iter().enumerate() {
+            let k = super::init::prepare_keyframe(render_keyframe(&gt, i, p), &cfg).unwrap();
+            let start = perturb(p, 0.002, 1f64.to_radians(), &mut rng);
+            let (est, _) =
+                super::align::align_pose(&gt, &Default::default(), &k, &start, &ac).unwrap();
+            let e = pose_error(&est, p);
+            after = (after.0 + e.0 / 8.0, after.1 + e.1 / 8.0);
+        }
+        eprintln!(
+            "median depth {}: 2.00 mm / 1.00 deg -> {:.3} mm / {:.3} deg",
+            ac.median_depth,
+            after.0 * 1e3,
+            after.1.to_degrees()
+        );
+        errors.push(after);
+    }
+    let (b, m) = (errors[0], errors[1]);
+    assert!(m.0 < 7e-4 && m.1 < 0.4f64.to_radians(), "median: {m:?}");
+    assert!(
+        m.0 < 0.7 * b.0 && m.1 < 0.7 * b.1,
+        "median {m:?}, blended {b:?}"
+    );
 }
 
 /// Colour alignment under shading the splats do not model: the observed colour of each view is
