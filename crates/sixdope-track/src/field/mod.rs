@@ -319,7 +319,13 @@ pub struct FieldConfig {
     /// turn about the object (9 deg at 0.65 m is about 100 mm), which kept every correction of
     /// a spin beyond about 4 deg out.
     pub max_pose_change_translation: f64,
-    /// ... or by more than this rotation (radians).
+    /// ... or by more than this rotation (radians). A tighter limit does not stop the drift of
+    /// the synthetic tomato-soup can's late keyframes about its axis (about 11 deg as a group
+    /// after frame 250, against 4 deg tracked alone): it comes in steps smaller than 4 deg a
+    /// round. Measured 2026-12-25 with a temporary switch (`SIXDOPE_DATA=$D sixdope bench
+    /// bench/synthetic.toml --sync --only tomato`): ADD 96.44 at 4 deg, 96.41 at 8, 96.37 at the
+    /// default 20 (`--no-field` 96.82), the same poses as the default's up to frame 274;
+    /// mustard0 (`bench/shared.toml --only mustard0`) 94.56 / 94.55 against 94.41-94.54.
     pub max_pose_change_rotation: f64,
     /// Seed of the view order.
     pub seed: u64,
