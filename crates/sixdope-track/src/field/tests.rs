@@ -851,6 +851,43 @@ fn mustard0_one_round() {
     assert!(after.0 < before.0, "{before:?} -> {after:?}");
 }
 
+/// Gauss-Newton alignment of each prepared keyframe against `gt` from its true pose perturbed by
+/// 2 mm / 1 deg (perturbation seed `seed`, the views in order): the mean (translation, rotation)
+/// error of the starts and of the results.
+fn mean_alignment_error(
+    gt: &SplatModel,
+    keyframes: &[super::Keyframe],
+    poses: &[Se3],
+    ac: &super::align::AlignConfig,
+    seed: u64,
+) -> ((f64, f64), (f64, f64)) {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let n = poses.len() as f64;
+    let (mut before, mut after) = ((0.0, 0.0), (0.0, 0.0));
+    for (k, p) in keyframes.iter().zip(poses) {
+        let start = perturb(p, 0.002, 1f64.to_radians(), &mut rng);
+        let (est, _) = super::align::align_pose(gt, &Default::default(), k, &start, ac).unwrap();
+        let (e0, e1) = (pose_error(&start, p), pose_error(&est, p));
+        before = (before.0 + e0.0 / n, before.1 + e0.1 / n);
+        after = (after.0 + e1.0 / n, after.1 + e1.1 / n);
+    }
+    (before, after)
+}
+
+/// The test views of `gt`, rendered by `make` and prepared as the field would.
+fn prepared_views(
+    gt: &SplatModel,
+    poses: &[Se3],
+    make: fn(&SplatModel, usize, &Se3) -> KeyframeInput,
+    cfg: &FieldConfig,
+) -> Vec<super::Keyframe> {
+    poses
+        .iter()
+        .enumerate()
+        .map(|(i, p)| super::init::prepare_keyframe(make(gt, i, p), cfg).unwrap())
+        .collect()
+}
+
 /// Gauss-Newton alignment against the ground-truth splats recovers perturbed poses (the
 /// optimizer's accuracy, independent of the field's quality), with all terms and depth alone.
 #[test]
@@ -870,18 +907,9 @@ fn gauss_newton_alignment_against_gt_splats_recovers_the_pose() {
             },
         ),
     ] {
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(21);
-        let (mut before, mut after) = ((0.0, 0.0), (0.0, 0.0));
         let t0 = Instant::now();
-        for (i, p) in poses.iter().enumerate() {
-            let k = super::init::prepare_keyframe(render_keyframe_exact(&gt, i, p), &cfg).unwrap();
-            let start = perturb(p, 0.002, 1f64.to_radians(), &mut rng);
-            let (est, _) =
-                super::align::align_pose(&gt, &Default::default(), &k, &start, &ac).unwrap();
-            let (e0, e1) = (pose_error(&start, p), pose_error(&est, p));
-            before = (before.0 + e0.0 / 8.0, before.1 + e0.1 / 8.0);
-            after = (after.0 + e1.0 / 8.0, after.1 + e1.1 / 8.0);
-        }
+        let keyframes = prepared_views(&gt, &poses, render_keyframe_exact, &cfg);
+        let (before, after) = mean_alignment_error(&gt, &keyframes, &poses, &ac, 21);
         eprintln!(
             "{name} against the GT splats: {:.2} mm / {:.2} deg -> {:.3} mm / {:.3} deg in {:.2} s",
             before.0 * 1e3,
@@ -917,18 +945,10 @@ fn median_depth_alignment_follows_the_true_surface_closer_than_blended_depth() {
         median_depth: true,
         ..blended
     };
+    let keyframes = prepared_views(&gt, &poses, render_keyframe, &cfg);
     let mut errors = Vec::new();
     for ac in [blended, median] {
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(21);
-        let mut after = (0.0, 0.0);
-        for (i, p) in poses.iter().enumerate() {
-            let k = super::init::prepare_keyframe(render_keyframe(&gt, i, p), &cfg).unwrap();
-            let start = perturb(p, 0.002, 1f64.to_radians(), &mut rng);
-            let (est, _) =
-                super::align::align_pose(&gt, &Default::default(), &k, &start, &ac).unwrap();
-            let e = pose_error(&est, p);
-            after = (after.0 + e.0 / 8.0, after.1 + e.1 / 8.0);
-        }
+        let (_, after) = mean_alignment_error(&gt, &keyframes, &poses, &ac, 21);
         eprintln!(
             "median depth {}: 2.00 mm / 1.00 deg -> {:.3} mm / {:.3} deg",
             ac.median_depth,
@@ -990,17 +1010,8 @@ fn colour_alignment_with_local_gain_ignores_view_dependent_shading() {
             gain_radius,
             ..colour_only
         };
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
-        let (mut t, mut r) = (0.0, 0.0);
         let keyframes = if is_shaded { &shaded } else { &plain };
-        for (k, p) in keyframes.iter().zip(views().iter()) {
-            let start = perturb(p, 0.002, 1f64.to_radians(), &mut rng);
-            let (est, _) =
-                super::align::align_pose(&gt, &Default::default(), k, &start, &ac).unwrap();
-            let e = pose_error(&est, p);
-            t += e.0 / 8.0;
-            r += e.1 / 8.0;
-        }
+        let (_, (t, r)) = mean_alignment_error(&gt, keyframes, &views(), &ac, 5);
         eprintln!(
             "colour only, shaded {is_shaded}, gain radius {gain_radius}: {:.3} mm / {:.3} deg",
             t * 1e3,
