@@ -392,6 +392,20 @@ impl Tracker {
     /// features measured, their motion relative to `r`, is kept (`T'_obj_cam = D T_obj_cam`),
     /// and the velocity becomes `D V D^-1`.
     ///
+    /// Every refined pose is taken. Refusing those that fit the keyframe's own feature matches
+    /// worse was tried (2026-12-25, a temporary switch, not kept): a refined keyframe kept its
+    /// tracked pose, and the field was told to start from it, when the weighted mean squared
+    /// 3D residual of its stored keyframe-keyframe matches (each capped at 1 cm) grew by more
+    /// than `g^2` against the poses before its first refinement. `SIXDOPE_DATA=$D sixdope bench
+    /// bench/synthetic.toml --sync`: mean ADD AUC 96.03 at `g` = 2 mm (box 98.04, builtin can
+    /// 94.68, cracker box 94.96, tomato-soup can 96.45) and 95.81 at 1 mm (cracker 94.06)
+    /// against 95.96 without (tomato 96.37, `--no-field` 96.82); the tomato-soup can's four
+    /// seeds of `bench/synthetic-seeds.toml --only tomato --sync` 79.48 against 80.67 without
+    /// (`--no-field` 83.20); mustard0 94.43 against 94.38. The tomato can's late frames turn
+    /// about its axis after the round that refines the first view past the near-top ones
+    /// (frame 225, 6 deg off), whose 27 matches with the near-top keyframes do not see the
+    /// turn (RMS 5.2 mm before and 5.0 mm after).
+    ///
     /// Returns the keyframes so moved, `(id, T_cam_obj)`, for the field to start from. A
     /// non-finite pose is refused before anything changes.
     pub fn apply_refined_keyframes(

@@ -137,7 +137,11 @@ pub struct FieldConfig {
     /// Pose-only steps per keyframe of the final refinement against the frozen field.
     pub refine_iterations: usize,
     /// Pose-only steps that register a newly selected view against the splats so far (on the
-    /// pixels they cover) before the model grows from it.
+    /// pixels they cover) before the model grows from it. With no registration at all (this 0
+    /// and `align_register` off; 2026-12-25, a temporary switch) the synthetic tomato-soup can's
+    /// late keyframes turned about its axis as before: `sixdope bench bench/synthetic.toml
+    /// --sync --only tomato` ADD 96.19 against 96.37, frames 275-299 11.9 deg off about the
+    /// axis against 14.5 (`--no-field` 96.82, 4.7 deg).
     pub register_iterations: usize,
     /// Most new views one round registers and trains on (0: all), the nearest to the views
     /// already in the model first; the others are refined against the round's field like the
@@ -326,6 +330,13 @@ pub struct FieldConfig {
     /// bench/synthetic.toml --sync --only tomato`): ADD 96.44 at 4 deg, 96.41 at 8, 96.37 at the
     /// default 20 (`--no-field` 96.82), the same poses as the default's up to frame 274;
     /// mustard0 (`bench/shared.toml --only mustard0`) 94.56 / 94.55 against 94.41-94.54.
+    /// Nor does keeping only the part of each refined pose's change that the geometry
+    /// determines (same bench, 2026-12-25, a temporary switch): the change, as a twist about the model's centre
+    /// with the rotation scaled by its radius, was kept along each eigenvector of the depth and
+    /// silhouette residuals' Gauss-Newton `H` at the refined pose with weight
+    /// `l / (l + eps l_max)`. The can's turn about its axis is no clean null direction of that
+    /// `H` (its smallest eigenvalue was 0.002-0.01 of the largest), and the tomato can's ADD
+    /// was 96.26 at `eps` = 0.01, 96.24 at 0.1 and 96.84 at 1 (which keeps almost no change).
     pub max_pose_change_rotation: f64,
     /// Seed of the view order.
     pub seed: u64,
