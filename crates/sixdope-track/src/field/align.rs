@@ -158,8 +158,9 @@ fn depth_pair(
 }
 
 /// The rendered surface at pixel `(x, y)` of `out`, whose opacity is `a > 0`: its depth
-/// `depth / alpha` (metres) and the camera-frame point it back-projects to; `None` where that
-/// depth is not positive and finite.
+/// (metres; the blended `depth / alpha`, or with `median` the render's median depth, see
+/// [`AlignConfig::median_depth`]) and the camera-frame point it back-projects to; `None` where
+/// that depth is not positive and finite.
 fn rendered_point(
     out: &RenderOutput,
     view: &sixdope_geom::PinholeCamera,

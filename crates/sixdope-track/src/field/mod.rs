@@ -331,10 +331,10 @@ pub struct FieldConfig {
     /// default 20 (`--no-field` 96.82), the same poses as the default's up to frame 274;
     /// mustard0 (`bench/shared.toml --only mustard0`) 94.56 / 94.55 against 94.41-94.54.
     /// Nor does keeping only the part of each refined pose's change that the geometry
-    /// determines (same bench, 2026-12-25, a temporary switch): the change, as a twist about the model's centre
-    /// with the rotation scaled by its radius, was kept along each eigenvector of the depth and
-    /// silhouette residuals' Gauss-Newton `H` at the refined pose with weight
-    /// `l / (l + eps l_max)`. The can's turn about its axis is no clean null direction of that
+    /// determines (same bench, 2026-12-25, a temporary switch): the change, as a twist about
+    /// the model's centre with the rotation scaled by its radius, was kept along each
+    /// eigenvector of the depth and silhouette residuals' Gauss-Newton `H` at the refined pose
+    /// with weight `l / (l + eps l_max)`. The can's turn about its axis is no clean null direction of that
     /// `H` (its smallest eigenvalue was 0.002-0.01 of the largest), and the tomato can's ADD
     /// was 96.26 at `eps` = 0.01, 96.24 at 0.1 and 96.84 at 1 (which keeps almost no change).
     pub max_pose_change_rotation: f64,
