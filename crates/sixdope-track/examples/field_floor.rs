@@ -15,7 +15,7 @@
 //! `--no-register` (views keep their start pose until the joint phase), `--skip-below MM`
 //! (`register_skip_below`), `--no-hold` (`hold_agreeing_views` off), `--ssim F`
 //! (`loss.ssim_lambda`), `--rgb F` (`loss.rgb`), `--depth F` (`loss.depth`), `--dist F`
-//! (`loss.distortion`), `--max-crop N` (`max_crop`, pixels), `--align-crop N`
+//! (`loss.distortion`), `--mask F` (`loss.mask`), `--normal F` (`loss.normal`), `--max-crop N` (`max_crop`, pixels), `--align-crop N`
 //! (`align_crop`, pixels); `--model builtin:box|builtin:can|OBJ` [builtin:box] and
 //! `--synth-seed N` [1] (the sequence, as `sixdope synth`), `--total N` (its length, frames;
 //! default `views * step`), `--frames A,B,..` (the keyframes' frame indices, replacing
@@ -88,6 +88,13 @@
 //! image-plane slide along the box's faces. A stronger distortion term moves the bias but not
 //! the error: `--dist 50` 2.39 mm (z -1.18, model +0.53 / +0.16 mm), `--dist 200` 3.34 mm (z
 //! +0.17, xy 3.08). `--max-crop 192`: 1.65 mm (z -1.31, xy 0.93) in 1.6x the time.
+//! Nor do the other terms carry it (2026-12-25, the 25 box keyframes `--frames 0,8,...,140
+//! --total 300 --batch 5 --seeds 1 --bias` from a `sixdope track --no-field` run's poses,
+//! default 1.02 -> 2.37 mm, z -1.53): `--mask 0` 2.29 mm (z -1.34), `--mask 1` 2.44 (-1.63),
+//! `--normal 0` 2.62 (-1.31), `--depth 60` 2.37 (-1.50), colour compared only on the mask
+//! eroded by a pixel (a temporary hook: the edge pixels' colour mixes in the background) 2.38
+//! (-1.60); from exact poses `--rgb 0` again takes most of it out (2.23 mm, z -1.78, model
+//! +1.23 mm behind -> 2.38 mm, z -0.26, model 0.35 mm in front).
 //!
 //! View-dependent shading (2026-12-20): `sixdope synth` shades with a light fixed to the
 //! camera (0.4 + 0.7 cos), which the splats' one colour each cannot follow. Rendered without the
@@ -210,6 +217,8 @@ fn parse() -> Result<Args, String> {
             "--rgb" => a.field.loss.rgb = num(value()?)?,
             "--depth" => a.field.loss.depth = num(value()?)?,
             "--dist" => a.field.loss.distortion = num(value()?)?,
+            "--mask" => a.field.loss.mask = num(value()?)?,
+            "--normal" => a.field.loss.normal = num(value()?)?,
             "--max-crop" => a.field.max_crop = num(value()?)? as usize,
             "--frames" => {
                 a.frames = value()?

@@ -170,6 +170,24 @@ pub struct FieldConfig {
     /// mm. Perturbed views are registered and move as before (the 1 cm / 3 deg test is
     /// unchanged). Benches: synthetic `--sync` mean ADD 94.85 -> 95.19, CD 0.180 -> 0.160;
     /// mustard0 unchanged.
+    ///
+    /// Holding more views did not help (2026-12-25, temporary switches, not kept; `sixdope bench
+    /// bench/synthetic.toml --sync`, default mean ADD 95.96, `--no-field` 95.59; mustard0 is
+    /// `bench/shared.toml --only mustard0`, default 94.38-94.54):
+    /// - held views also skipping the round's final refinement: mean 95.30 (builtin can 92.81
+    ///   against 94.60, tomato-soup can 96.17 against 96.37), mustard0 94.62;
+    /// - a looser agreement test, 2 mm: mustard0 94.69; 3 mm with 3 % spill: mustard0 94.22.
+    ///   On `bench/synthetic-seeds.toml --only builtin-box-s12 --sync` (97.37, `--no-field`
+    ///   98.96) 2 mm gave 97.58 and 3 mm / 3 % with the refinement skipped 98.44 (mustard0
+    ///   94.17);
+    /// - new views more than 35 deg from every trained view (the first view of a new side,
+    ///   registered against splats seen only at grazing angles) keeping their tracked pose
+    ///   through the round they join: mean 95.91 (tomato-soup can 96.77, cracker box 94.25
+    ///   against 94.87); the tomato can alone 96.83 at 30 deg (CD 0.258 cm), 96.72 at 45;
+    ///   registering them on depth and silhouette only (no colour) and then holding them,
+    ///   tomato 96.78 and cracker 94.27; so registered and not held, 96.52 and 94.72. Their
+    ///   agreement does not tell the cases apart: median point-to-plane 0.7-1.6 mm on both
+    ///   objects, the cracker box's keyframe 189 (5 mm off as tracked) at 1.05 mm.
     pub hold_agreeing_views: bool,
     /// ... and whose render spills out of the observed mask on at most this fraction of its
     /// pixels (beyond a 2-pixel margin). Point-to-plane distance cannot see a pose slid along
@@ -322,6 +340,17 @@ pub struct FieldConfig {
     /// warning). The translation of `T_new * T_old^-1` would also count the lever arm of a
     /// turn about the object (9 deg at 0.65 m is about 100 mm), which kept every correction of
     /// a spin beyond about 4 deg out.
+    ///
+    /// On the synthetic data the refined poses lean towards their cameras (the colour term
+    /// puts the model behind the surface: see `examples/field_floor.rs`). Keeping the model
+    /// centre's distance along the camera ray from before the round (2026-12-25, a temporary
+    /// switch, not kept) took that out (the example's 25 box keyframes, rounds of 5 from the
+    /// tracker's poses: 1.02 -> 1.67 mm, camera-z -0.11 mm, against 2.37 mm and -1.53) and the
+    /// synchronous synthetic bench's Chamfer distance from 0.158 to 0.122 cm, but not its ADD
+    /// (`sixdope bench bench/synthetic.toml --sync`: mean 95.96 either way; box 97.83 against
+    /// 98.02, builtin can 95.30 / 94.60, cracker box 94.55 / 94.87, tomato-soup can 96.18 /
+    /// 96.37), and mustard0 lost (`bench/shared.toml --only mustard0`: ADD 93.92 against
+    /// 94.38-94.54): on real depth the corrections along the ray are worth keeping.
     pub max_pose_change_translation: f64,
     /// ... or by more than this rotation (radians). A tighter limit does not stop the drift of
     /// the synthetic tomato-soup can's late keyframes about its axis (about 11 deg as a group

@@ -18,6 +18,14 @@ use super::{FieldConfig, FieldError, KeyframeInput, ObjectField, RoundReport, re
 #[derive(Debug, Clone, PartialEq)]
 pub struct WorkerConfig {
     /// A round starts once this many keyframes arrived since the last one (N).
+    ///
+    /// Rounds without new keyframes were tried (2026-12-25, a temporary switch, not kept): the
+    /// synthetic tomato-soup can adds no keyframe between frames 139 and 225, and more rounds
+    /// on the same views do lower the rotation error of its keyframes (`examples/field_floor.rs`
+    /// with the can's 24 keyframes from the tracker's poses, `--rounds 3`: 3.34 -> 2.39 ->
+    /// 2.09 -> 1.88 deg, 0.70 -> 1.01 mm), but a synchronous round every 20 frames without one
+    /// (`sixdope bench bench/synthetic.toml --sync --only tomato`) gave ADD 96.63 against 96.37
+    /// (`--no-field` 96.82) and a Chamfer distance of 0.410 cm against 0.175.
     pub round_every_keyframes: usize,
     /// ... or when this much time passed since the last round and a keyframe is pending (T).
     /// The first round waits for neither: it starts as soon as the field holds
