@@ -350,7 +350,13 @@ pub struct FieldConfig {
     /// (`sixdope bench bench/synthetic.toml --sync`: mean 95.96 either way; box 97.83 against
     /// 98.02, builtin can 95.30 / 94.60, cracker box 94.55 / 94.87, tomato-soup can 96.18 /
     /// 96.37), and mustard0 lost (`bench/shared.toml --only mustard0`: ADD 93.92 against
-    /// 94.38-94.54): on real depth the corrections along the ray are worth keeping.
+    /// 94.38-94.54): on real depth the corrections along the ray are worth keeping. So are the
+    /// others: keeping the whole centre position from before the round (the field correcting
+    /// rotation only) made `bench/synthetic-seeds.toml --only builtin-box-s12 --sync` as good
+    /// as the tracker alone (ADD 98.98 against 97.37, `--no-field` 98.96; Chamfer distance 0.091
+    /// against 0.193 cm; refined keyframes 0.97 mm against 1.02 tracked, 3.59 / 2.56 by default)
+    /// and cost mustard0 2.6 points (91.87); keeping only what exceeds 2 mm of each round's
+    /// centre shift gave 98.65 and mustard0 93.01 (refined keyframes 5.42 mm against 2.90).
     pub max_pose_change_translation: f64,
     /// ... or by more than this rotation (radians). A tighter limit does not stop the drift of
     /// the synthetic tomato-soup can's late keyframes about its axis (about 11 deg as a group
