@@ -404,7 +404,13 @@ impl Tracker {
     /// (`--no-field` 83.20); mustard0 94.43 against 94.38. The tomato can's late frames turn
     /// about its axis after the round that refines the first view past the near-top ones
     /// (frame 225, 6 deg off), whose 27 matches with the near-top keyframes do not see the
-    /// turn (RMS 5.2 mm before and 5.0 mm after).
+    /// turn (RMS 5.2 mm before and 5.0 mm after). The keyframes' dense depth tells no better
+    /// (same day, a temporary switch): refusing refined poses whose mean point-to-plane distance
+    /// to their three nearest keyframes by viewpoint (both ways, associated within 1 cm) was
+    /// larger at the round's poses than at those before it gave `bench/synthetic-seeds.toml
+    /// --only builtin-box-s12 --sync` ADD 97.99 against 97.37 (`--no-field` 98.96) but refused
+    /// 17 of mustard0's 18 landed poses (`bench/shared.toml --only mustard0`: 91.00 against
+    /// 94.47): there the tracker's poses fit the depth better and are further from the truth.
     ///
     /// Returns the keyframes so moved, `(id, T_cam_obj)`, for the field to start from. A
     /// non-finite pose is refused before anything changes.
