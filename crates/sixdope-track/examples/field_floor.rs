@@ -108,6 +108,23 @@
 //! front), or not along the viewing ray (2.40 mm, model +1.04 mm: the offset does not come from
 //! there); median depth in the alignment and in the depth loss with the gain (2.07 mm, z -1.36).
 //!
+//! More hooks on 2026-12-25 (fourth session; not kept), the 39 box keyframes from exact poses
+//! (`--mm 0 --deg 0 --frames 0,8,...,296,298 --total 300 --batch 5 --seeds 1 --bias`; default
+//! 2.06 mm / 0.35 deg, z -1.78, xy 0.95, model +1.62 / +1.30 mm behind). The drift builds up
+//! round by round: the first 5 views alone end 0.79 mm off (z -0.25), the first 10 1.73 mm
+//! (z -0.83), the first 20 2.16 mm (z -1.54); only views that look as frame 0 does stay close
+//! (frame 184, 8 deg from it: 0.47 mm). Colour's gradient kept off the splats' centres,
+//! rotations and scales (two backward passes, the geometry from the other terms alone):
+//! 4.10 mm (z -0.70, xy 3.77; the model 1.10 mm in front); off their opacity as well 4.85 mm
+//! (z +0.11, xy 4.65); off the camera too 2.72 mm (z +0.03, xy 2.59): the drift goes, but the
+//! geometry no longer follows the texture and the slide grows. The median depth as half or all
+//! of the training depth term (`|median - D|` through `OutputGrads::median_depth`): 2.31 mm
+//! (z -2.14) and 2.53 mm (z -2.35). The alignment's silhouette (`AlignConfig::sigma_alpha`,
+//! default 0.5) off, 0.2 and 0.1: 2.82 mm (z -2.26), 2.06 (z -1.67) and 1.93 (z -1.50). A finer
+//! alignment crop: `--align-crop 320` 2.36 mm (z -1.92), with `--max-crop 160` 1.73 mm (z -1.49,
+//! xy 0.68) in 1.75x the time. `--sigma-color 0` 1.78 mm (z -1.55), `--no-pose-adam` 2.27 mm
+//! (z -1.94), both 1.86 mm (z -1.55).
+//!
 //! The field's camera light (`FieldConfig::lr_light`, on by default since 2026-12-20) models that
 //! shading: on the tomato-soup can from the tracker's poses (its 36 keyframes of a synchronous
 //! bench run, `--batch 5 --seeds 1 --start`), 1.33 mm / 3.59 deg -> 1.34 mm / 3.47 deg, against

@@ -411,6 +411,22 @@ impl Tracker {
     /// --only builtin-box-s12 --sync` ADD 97.99 against 97.37 (`--no-field` 98.96) but refused
     /// 17 of mustard0's 18 landed poses (`bench/shared.toml --only mustard0`: 91.00 against
     /// 94.47): there the tracker's poses fit the depth better and are further from the truth.
+    /// Nor does fusing the two (2026-12-25, fourth session, a temporary switch): a keyframe
+    /// graph over the round's keyframes (the first fixed), each refined pose a
+    /// [`crate::posegraph::PosePrior`] and dense point-to-plane terms between every keyframe
+    /// and its three nearest by viewpoint (within 60 deg, the per-frame graph's settings;
+    /// priors weighted `(1.5 mm / sigma_t)^2` and `(1.5 mm / sigma_r)^2` against a dense
+    /// residual's 1), solved after each landing, gave `--only builtin-box-s12 --sync` ADD
+    /// 96.35 at `sigma_t` 2 mm / `sigma_r` 0.3 deg, 95.77 at 10 mm, 97.20 at 0.5 mm and 96.37
+    /// at 2 mm / 3 deg, against 97.37 without: the keyframes' mutual depth pulls away from the
+    /// truth on the synthetic box too, the more the weaker the priors.
+    ///
+    /// The carried correction (same day, temporary switches; `sixdope bench
+    /// bench/synthetic.toml`, asynchronous): without it mean ADD 95.71 (box 97.99, builtin can
+    /// 93.54, cracker box 94.51, tomato-soup can 96.82: the three that did not gain are then
+    /// level with `--no-field` to the digit), with the mean twist of the three newest refined
+    /// keyframes' corrections 95.75 (98.00, 93.67, 94.55, 96.80), against 95.77 (98.01, 93.77,
+    /// 94.56, 96.76) with the newest one's.
     ///
     /// Returns the keyframes so moved, `(id, T_cam_obj)`, for the field to start from. A
     /// non-finite pose is refused before anything changes.
