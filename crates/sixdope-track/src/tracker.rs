@@ -428,6 +428,22 @@ impl Tracker {
     /// keyframes' corrections 95.75 (98.00, 93.67, 94.55, 96.80), against 95.77 (98.01, 93.77,
     /// 94.56, 96.76) with the newest one's.
     ///
+    /// What the landed corrections look like against the truth (same day, the poses before and
+    /// after each landing logged by a temporary hook; `sixdope track SEQ --sync` on the
+    /// sequence of `bench/synthetic-seeds.toml`'s builtin-box-s12, and mustard0, asynchronous
+    /// as `bench/shared.toml` runs it, against its FoundationPose poses). Their direction holds from round to round on both (cosine of
+    /// the first and the last landing's total shift of the object centre 0.6-1.0 for most
+    /// keyframes), so it does not tell drift from noise either. Along the camera ray the field
+    /// moves the box's keyframes 0.0-0.3 mm towards their cameras per landing on average, and
+    /// after 9 landings their centres sit 2.36 mm too near (2.36 mm across the ray); mustard0's
+    /// it moves away, +1.55, +1.04 and +0.34 mm in its 3 landings, where the truth asked
+    /// +4.78, +2.34 and +0.97. Taking back a landing's mean approach (only when negative, so
+    /// that mustard0 was untouched: ADD 94.46) and handing the poses so moved to the field gave
+    /// builtin-box-s12 97.66 (97.61 with the field keeping its own poses, 97.46 with the
+    /// median, 97.58 / 97.65 measured from each keyframe's first tracked pose; 97.35 without,
+    /// `--no-field` 98.96), but `sixdope bench bench/synthetic.toml --sync` 95.78 against 95.96
+    /// (box 97.74, builtin can 95.27, cracker box 93.90, tomato-soup can 96.21).
+    ///
     /// Returns the keyframes so moved, `(id, T_cam_obj)`, for the field to start from. A
     /// non-finite pose is refused before anything changes.
     pub fn apply_refined_keyframes(
