@@ -83,6 +83,18 @@ pub struct FieldConfig {
     /// Largest side (pixels) of the crop the Gauss-Newton pose alignment renders (finer than
     /// `max_crop`: at the training resolution the downsampled observation and the render
     /// disagree by a fraction of a pixel, which biases the pose).
+    ///
+    /// Finer crops, `max_crop` 160 with `align_crop` 320 (2026-12-25, a temporary switch, not
+    /// kept; from exact poses the lowest error of `examples/field_floor.rs`, 1.73 mm against
+    /// 2.06): `SIXDOPE_DATA=$D sixdope bench bench/synthetic-seeds.toml --only builtin-box-s12
+    /// --sync` ADD 98.07 against 97.37 (`--no-field` 98.96, Chamfer distance 0.136 against
+    /// 0.193 cm); `bench/synthetic.toml --sync` mean ADD 95.97 against 95.96 (box 98.28, builtin
+    /// can 94.60, cracker box 94.49, tomato-soup can 96.51; `--no-field` 97.99 / 93.03 / 94.51
+    /// / 96.82; Chamfer distance 0.108 against 0.158 cm) in 7.7 min against about 5. Not the
+    /// default: asynchronous, the slower rounds land nothing that moves the synthetic suite
+    /// (mean ADD 95.59, the same as `--no-field`, against 95.78; 37.5 ms per frame against
+    /// 37.7, `--no-field` 33.8), and mustard0 (`bench/shared.toml --only mustard0`) falls to
+    /// 94.19 against 94.47.
     pub align_crop: usize,
     /// Gauss-Newton after the Adam registration of a new view (kept when it lowers the loss).
     pub align_register: bool,
