@@ -15,10 +15,11 @@
 //! `--no-register` (views keep their start pose until the joint phase), `--skip-below MM`
 //! (`register_skip_below`), `--no-hold` (`hold_agreeing_views` off), `--ssim F`
 //! (`loss.ssim_lambda`), `--rgb F` (`loss.rgb`), `--depth F` (`loss.depth`), `--dist F`
-//! (`loss.distortion`), `--mask F` (`loss.mask`), `--normal F` (`loss.normal`), `--max-crop N` (`max_crop`, pixels), `--align-crop N`
-//! (`align_crop`, pixels); `--model builtin:box|builtin:can|OBJ` [builtin:box] and
-//! `--synth-seed N` [1] (the sequence, as `sixdope synth`), `--total N` (its length, frames;
-//! default `views * step`), `--frames A,B,..` (the keyframes' frame indices, replacing
+//! (`loss.distortion`), `--mask F` (`loss.mask`), `--normal F` (`loss.normal`), `--max-crop N`
+//! (`max_crop`, pixels), `--align-crop N` (`align_crop`, pixels); `--model
+//! builtin:box|builtin:can|OBJ` [builtin:box] and `--synth-seed N` [1] (the sequence, as
+//! `sixdope synth`), `--total N` (its length, frames; default `views * step`), `--frames A,B,..`
+//! (the keyframes' frame indices, replacing
 //! `--views` / `--step`), `--start DIR` (start from the poses a `sixdope track` run wrote to
 //! `OUT/poses` instead of perturbed ones, aligned to the truth at the first keyframe),
 //! `--later N` (the last N keyframes join only before the second round), `--per-view` (each

@@ -431,9 +431,10 @@ impl Tracker {
     /// What the landed corrections look like against the truth (same day, the poses before and
     /// after each landing logged by a temporary hook; `sixdope track SEQ --sync` on the
     /// sequence of `bench/synthetic-seeds.toml`'s builtin-box-s12, and mustard0, asynchronous
-    /// as `bench/shared.toml` runs it, against its FoundationPose poses). Their direction holds from round to round on both (cosine of
-    /// the first and the last landing's total shift of the object centre 0.6-1.0 for most
-    /// keyframes), so it does not tell drift from noise either. Along the camera ray the field
+    /// as `bench/shared.toml` runs it, against its FoundationPose poses). Their direction
+    /// holds from round to round on both (cosine of the first and the last landing's total
+    /// shift of the object centre 0.6-1.0 for most keyframes), so it does not tell drift from
+    /// noise either. Along the camera ray the field
     /// moves the box's keyframes 0.0-0.3 mm towards their cameras per landing on average, and
     /// after 9 landings their centres sit 2.36 mm too near (2.36 mm across the ray); mustard0's
     /// it moves away, +1.55, +1.04 and +0.34 mm in its 3 landings, where the truth asked
