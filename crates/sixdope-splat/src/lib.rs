@@ -1,8 +1,9 @@
 //! Differentiable 2D Gaussian Splatting (2DGS, Huang et al. 2024) for sixdope: a surfel model
 //! stored as structure of arrays, a tile-based CPU rasterizer whose backward pass reaches every
 //! splat parameter **and** the camera pose (a left twist on `T_cam_world`), an Adam optimizer
-//! with per-parameter learning rates, and the density-control primitives of the object field
-//! (clone/split by positional gradient, opacity-percentile pruning, scale and count caps).
+//! with per-parameter learning rates, the density-control primitives of the object field
+//! (clone/split by positional gradient, opacity-percentile pruning, scale and count caps), and
+//! regularizers on the splats' own parameters ([`regularize`]: opacity entropy).
 //!
 //! The crate is pure computation: no file IO and no threads of its own (rayon's pool is used for
 //! the per-tile work). Gaussian PLY files are read and written by `sixdope-io`.
@@ -87,6 +88,7 @@ pub mod model;
 mod project;
 mod raster;
 mod raster32;
+pub mod regularize;
 
 pub use adam::{Adam, AdamConfig, LearningRates, SplatAdam};
 pub use backend::{

@@ -35,7 +35,7 @@
 //! depth, positive behind the surface), `--no-pose-adam` (no Adam pose steps at registration,
 //! in the joint phase or in the refinement: `FieldConfig::pose_adam_*` off, the Gauss-Newton
 //! alignment alone moves the poses), `--median-depth` (`align.median_depth`: the alignment's
-//! rendered surface from the median depth).
+//! rendered surface from the median depth), `--entropy F` (`opacity_entropy`, 0: off).
 //!
 //! Measured (2026-12-18, the defaults, 4 seeds): 2.00 mm / 0.50 deg -> 2.31 mm / 0.42 deg, the
 //! camera-z error going from -0.13 to -1.08 mm (the model lies inside the surface and pulls
@@ -257,6 +257,7 @@ fn parse() -> Result<Args, String> {
             "--synth-seed" => a.synth_seed = num(value()?)? as u64,
             "--align-crop" => a.field.align_crop = num(value()?)? as usize,
             "--sigma-color" => a.field.align.sigma_color = num(value()?)?,
+            "--entropy" => a.field.opacity_entropy = num(value()?)?,
             "--gain-radius" => a.field.align.gain_radius = num(value()?)? as usize,
             "--sh-degree" => a.field.sh_degree = num(value()?)? as u8,
             "--lr-rest" => a.field.lr.f_rest = num(value()?)?,

@@ -295,6 +295,35 @@ pub struct FieldConfig {
     pub pose_lr_rotation: f64,
     /// Loss weights.
     pub loss: LossWeights,
+    /// Weight of the opacity-entropy term in the joint phase's splat updates
+    /// ([`sixdope_splat::regularize::opacity_entropy`], per splat seen in the view; 0: off).
+    ///
+    /// Measured on 2026-12-25 (one run each; `D=$(realpath ../shared/data)`, `sixdope bench ...
+    /// --opacity-entropy W --no-report --quiet`):
+    /// - `examples/field_floor.rs` from exact poses (`--mm 0 --deg 0 --frames 0,8,...,296,298
+    ///   --total 300 --batch 5 --seeds 1 --bias --entropy W`, 39 box keyframes): 2.14 mm
+    ///   (camera-z -1.92, model +1.62 mm behind the surface) at 0; 1.84 mm (-1.39) at 1e-4;
+    ///   1.68 mm (-1.18, model +1.05) at 1e-3; 1.74 mm at 1e-2; 1.68 mm at 0.1;
+    /// - `SIXDOPE_DATA=$D sixdope bench bench/synthetic.toml --sync`: mean ADD 96.14 at 1e-3
+    ///   (box 97.88, builtin can 94.49, cracker box 95.35, tomato-soup can 96.82; Chamfer
+    ///   distance 0.117 cm), 96.17 at 1e-4 and at 1e-2 (tomato can 96.34 / 96.50), 95.71 with
+    ///   the first round left out (1e-3), against 95.96 at 0 (98.02 / 94.60 / 94.87 / 96.37,
+    ///   0.158 cm) and 95.59 with `--no-field`;
+    /// - `bench/synthetic-seeds.toml --only builtin-box-s12 --sync`: 98.02 against 97.37
+    ///   (`--no-field` 98.96); the same seeds' s11 97.46 against 97.37, s13 97.54 against 97.51;
+    /// - asynchronous (the default): `bench/synthetic.toml` 95.63 at 1e-3 and at 1e-2 against
+    ///   95.78 (the builtin can's one landed round, 93.20 against 93.78; the other three
+    ///   within 0.01); `bench/synthetic-seeds.toml` 92.87 at 1e-3 against 92.88 (`--no-field`
+    ///   92.90); mustard0 (`bench/shared.toml --only mustard0`) 94.39 at 1e-3 and 94.14 at 1e-2
+    ///   against 94.44, Chamfer distance 0.301 / 0.295 against 0.299 cm.
+    ///
+    /// Off by default: it gives the synchronous mode and the field's own accuracy, but in the
+    /// default asynchronous mode, where a 300-frame sequence lands one round, it gains nothing
+    /// and costs the builtin can 0.6. Back-face culling of the splats as well (a temporary
+    /// switch in the rasterizer's projection, not kept): `field_floor` 1.60 mm (1.75 with
+    /// culling alone), box-s12 98.13, but `bench/synthetic.toml --sync` 95.79 and mustard0
+    /// 94.13 / 94.15 in two runs.
+    pub opacity_entropy: f64,
     /// Icosahedron subdivision level of the selection anchors (0: 12 vertices + 20 face centres).
     pub anchor_level: usize,
     /// Dynamic keyframe selection on; off (`--no-kf-selection`) trains on every keyframe.
@@ -432,6 +461,7 @@ impl Default for FieldConfig {
             pose_lr_translation: 1e-3,
             pose_lr_rotation: 4e-3,
             loss: LossWeights::default(),
+            opacity_entropy: 0.0,
             anchor_level: 0,
             keyframe_selection: true,
             mad_k: 3.0,

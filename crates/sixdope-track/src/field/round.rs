@@ -9,6 +9,7 @@ use rand::SeedableRng;
 use rand::seq::SliceRandom;
 use sixdope_geom::{Se3, Vec3};
 use sixdope_splat::density::{self, DensifyParams, GradStats};
+use sixdope_splat::regularize::opacity_entropy;
 use sixdope_splat::{
     Adam, AdamConfig, Backend, CameraLight, CpuBackend, RenderCamera, SplatAdam, SplatModel,
 };
@@ -470,7 +471,8 @@ pub(crate) fn run_round(
             continue;
         }
         last_flagged[v] = false;
-        let grads = ev.backward(&model)?;
+        let mut grads = ev.backward(&model)?;
+        opacity_entropy(&model, &mut grads.splats, cfg.opacity_entropy).map_err(diverged)?;
         let frac = it as f64 / iters.max(1) as f64;
         let decay = 0.1f64.powf(frac);
         adam.lr.means = cfg.lr.means * decay;

@@ -272,6 +272,30 @@ fn one_round_keeps_exact_keyframe_poses() {
     );
 }
 
+/// `FieldConfig::opacity_entropy` reaches the joint phase: a round trained with it leaves the
+/// splats' opacities nearer 0 or 1 (a lower mean binary entropy) than the same round without it.
+#[test]
+fn opacity_entropy_saturates_the_opacities() {
+    let gt = gt_box();
+    let poses = views();
+    let run = |w: f64| -> f64 {
+        let mut field = ObjectField::new(FieldConfig {
+            opacity_entropy: w,
+            ..quick()
+        });
+        for (i, p) in poses.iter().enumerate().take(4) {
+            field.add_keyframe(render_keyframe(&gt, i, p)).unwrap();
+        }
+        field.run_round().unwrap();
+        let m = &field.model;
+        let h = |o: f64| -o * o.ln() - (1.0 - o) * (1.0 - o).ln();
+        (0..m.len()).map(|i| h(m.opacity(i))).sum::<f64>() / m.len() as f64
+    };
+    let (off, on) = (run(0.0), run(1e-2));
+    eprintln!("mean opacity entropy after a round: {off:.4} nats without, {on:.4} with");
+    assert!(on < 0.8 * off, "{on} against {off}");
+}
+
 /// A cheap configuration for the tests that only need a working round.
 fn quick() -> FieldConfig {
     FieldConfig {

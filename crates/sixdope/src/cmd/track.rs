@@ -258,6 +258,22 @@ pub struct FieldArgs {
     /// its lights; `gaussians.ply` holds the albedo either way.
     #[arg(long)]
     pub no_light: bool,
+    /// Weight of an opacity-entropy term in the field's training (default 0: off; 0.001 is the
+    /// measured choice): it pushes each splat's opacity towards 0 or 1, so that the model's
+    /// front surface is opaque and its rendered depth lies less far behind the object's
+    /// surface. It helps `--sync` runs more than the asynchronous default.
+    #[arg(long, value_name = "W", value_parser = parse_weight)]
+    pub opacity_entropy: Option<f64>,
+}
+
+/// `--opacity-entropy`: a finite number >= 0.
+fn parse_weight(s: &str) -> Result<f64, String> {
+    let v: f64 = s.parse().map_err(|_| format!("`{s}` is not a number"))?;
+    if v.is_finite() && v >= 0.0 {
+        Ok(v)
+    } else {
+        Err(format!("{v} is not a finite number >= 0"))
+    }
 }
 
 /// `--field-duty`: a number in (0, 1].
@@ -286,6 +302,9 @@ impl FieldArgs {
                 } else {
                     FieldConfig::default().lr_light
                 },
+                opacity_entropy: self
+                    .opacity_entropy
+                    .unwrap_or(FieldConfig::default().opacity_entropy),
                 ..FieldConfig::default()
             },
             worker: WorkerConfig {
