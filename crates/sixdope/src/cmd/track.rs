@@ -261,7 +261,8 @@ pub struct FieldArgs {
     /// Weight of an opacity-entropy term in the field's training (default 0: off; 0.001 is the
     /// measured choice): it pushes each splat's opacity towards 0 or 1, so that the model's
     /// front surface is opaque and its rendered depth lies less far behind the object's
-    /// surface. It helps `--sync` runs more than the asynchronous default.
+    /// surface. It helped `--sync` runs; the asynchronous default gained nothing from it (see
+    /// the figures in the doc of `FieldConfig::opacity_entropy`).
     #[arg(long, value_name = "W", value_parser = parse_weight)]
     pub opacity_entropy: Option<f64>,
 }
@@ -1661,4 +1662,33 @@ pub fn run(mut args: Args) -> anyhow::Result<()> {
         report(&args.out, &out, evaluation.as_ref());
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_field_switches_take_only_valid_numbers() {
+        assert_eq!(parse_weight("0.001"), Ok(0.001));
+        assert_eq!(parse_weight("0"), Ok(0.0));
+        for bad in ["-1", "nan", "inf", "x"] {
+            assert!(parse_weight(bad).is_err(), "{bad}");
+        }
+        assert_eq!(parse_duty("0.5"), Ok(0.5));
+        for bad in ["0", "1.5", "-0.1", "x"] {
+            assert!(parse_duty(bad).is_err(), "{bad}");
+        }
+        let a = FieldArgs {
+            opacity_entropy: Some(0.002),
+            ..FieldArgs::default()
+        };
+        let o = a.options().expect("the field is on");
+        assert_eq!(o.config.opacity_entropy, 0.002);
+        let d = FieldArgs::default().options().expect("the field is on");
+        assert_eq!(
+            d.config.opacity_entropy,
+            FieldConfig::default().opacity_entropy
+        );
+    }
 }
