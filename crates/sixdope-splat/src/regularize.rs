@@ -81,6 +81,11 @@ mod tests {
         }
     }
 
+    /// The binary entropy in its textbook form, the reference for the logit form above.
+    fn h(o: f64) -> f64 {
+        -o * o.ln() - (1.0 - o) * (1.0 - o).ln()
+    }
+
     fn seen_all(n: usize) -> SplatGrads {
         let mut g = SplatGrads::zeros(n);
         g.mean2d_norm.iter_mut().for_each(|x| *x = 1.0);
@@ -94,10 +99,7 @@ mod tests {
         let w = 0.7;
         let mut g = seen_all(m.len());
         let loss = opacity_entropy(&m, &mut g, w).unwrap();
-        let closed: f64 = ops
-            .iter()
-            .map(|&o: &f64| -o * o.ln() - (1.0 - o) * (1.0 - o).ln())
-            .sum();
+        let closed: f64 = ops.iter().map(|&o| h(o)).sum();
         assert!((loss - w * closed).abs() < 1e-9, "{loss} vs {}", w * closed);
         let h = 1e-6;
         for i in 0..ops.len() {
@@ -128,7 +130,6 @@ mod tests {
         let loss = opacity_entropy(&m, &mut g, 1.0).unwrap();
         assert_eq!(g.opacity_logits[0], 0.0);
         assert!(g.opacity_logits[1] < 0.0);
-        let h = |o: f64| -o * o.ln() - (1.0 - o) * (1.0 - o).ln();
         assert!((loss - h(0.6)).abs() < 1e-12);
         assert!(opacity_entropy(&m, &mut SplatGrads::zeros(3), 1.0).is_err());
         assert!(opacity_entropy(&m, &mut g, f64::NAN).is_err());
