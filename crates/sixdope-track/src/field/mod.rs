@@ -317,12 +317,17 @@ pub struct FieldConfig {
     ///   92.90); mustard0 (`bench/shared.toml --only mustard0`) 94.39 at 1e-3 and 94.14 at 1e-2
     ///   against 94.44, Chamfer distance 0.301 / 0.295 against 0.299 cm.
     ///
-    /// Off by default: it gives the synchronous mode and the field's own accuracy, but in the
-    /// default asynchronous mode, where a 300-frame sequence lands one round, it gains nothing
-    /// and costs the builtin can 0.6. Back-face culling of the splats as well (a temporary
-    /// switch in the rasterizer's projection, not kept): `field_floor` 1.60 mm (1.75 with
-    /// culling alone), box-s12 98.13, but `bench/synthetic.toml --sync` 95.79 and mustard0
-    /// 94.13 / 94.15 in two runs.
+    /// - the whole `bench/synthetic-seeds.toml --sync` (16 sequences, a later session of the
+    ///   same day): mean ADD 92.48 at 1e-3 against 91.91 at 0 (`--no-field` 92.90), Chamfer
+    ///   distance 0.138 against 0.182 cm; the box's seeds 97.48-98.02 against 97.15-97.51.
+    ///
+    /// Off by default ([`Self::default`]): it helps the synchronous mode and the field's own
+    /// accuracy, but in the default asynchronous mode, where a 300-frame sequence lands one
+    /// round, it gains nothing and costs the builtin can 0.6. The synchronous mode of the
+    /// `sixdope` program uses [`SYNC_OPACITY_ENTROPY`]. Back-face culling of the splats as
+    /// well (a temporary switch in the rasterizer's projection, not kept): `field_floor` 1.60
+    /// mm (1.75 with culling alone), box-s12 98.13, but `bench/synthetic.toml --sync` 95.79 and
+    /// mustard0 94.13 / 94.15 in two runs.
     pub opacity_entropy: f64,
     /// Icosahedron subdivision level of the selection anchors (0: 12 vertices + 20 face centres).
     pub anchor_level: usize,
@@ -849,6 +854,13 @@ impl ObjectField {
         export_ply(&self.model)
     }
 }
+
+/// Weight of the opacity-entropy term ([`FieldConfig::opacity_entropy`]) in the synchronous
+/// mode (`sixdope track|bench|demo --sync` unless `--opacity-entropy` is given): in both
+/// synthetic suites' `--sync` runs it raised the mean ADD and lowered the Chamfer distance
+/// (`bench/synthetic.toml` 95.96 -> 96.14, 0.158 -> 0.117 cm; `bench/synthetic-seeds.toml`
+/// 91.91 -> 92.48, 0.182 -> 0.138 cm), while the asynchronous default gained nothing from it.
+pub const SYNC_OPACITY_ENTROPY: f64 = 1e-3;
 
 /// Rendered opacity below which a ray holds (almost) no splat: where a fusion of the field's
 /// renders may carve free space.

@@ -968,11 +968,18 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         vec![Config::of_args(&args.field)]
     };
     let mode = if configs == [Config::TrackerOnly] {
-        "no field"
-    } else if args.field.sync {
-        "synchronous (--sync)"
+        "no field".to_string()
     } else {
-        "asynchronous"
+        let base = if args.field.sync {
+            "synchronous (--sync)"
+        } else {
+            "asynchronous"
+        };
+        // The opacity-entropy weight changes with the mode (`SYNC_OPACITY_ENTROPY`): say it.
+        match args.field.options().map(|o| o.config.opacity_entropy) {
+            Some(w) if w > 0.0 => format!("{base}, opacity entropy {w}"),
+            _ => base.to_string(),
+        }
     };
     let repeat = args.repeat.max(1);
     let total = entries.len() * configs.len() * repeat as usize;
@@ -1036,7 +1043,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 });
             rows.push(row);
             // Written after every run, so an interrupted suite keeps its finished rows.
-            write_tables(&args.out, &title, mode, &rows, &args)?;
+            write_tables(&args.out, &title, &mode, &rows, &args)?;
         }
     }
     println!("{}", markdown(&title, &rows, args.ablation));

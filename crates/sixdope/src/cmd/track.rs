@@ -35,7 +35,7 @@ use std::time::Instant;
 use anyhow::Context;
 use sixdope_geom::{Image, ObjectInCamera, Vec3};
 use sixdope_io::sequence::{Format, OpenOptions, Sequence, open_sequence};
-use sixdope_track::field::{FieldConfig, WorkerConfig};
+use sixdope_track::field::{FieldConfig, SYNC_OPACITY_ENTROPY, WorkerConfig};
 use sixdope_track::mask::{
     BoxMaskConfig, ConstantVelocity, PropagationConfig, mask_from_box, propagate_mask,
 };
@@ -258,11 +258,11 @@ pub struct FieldArgs {
     /// its lights; `gaussians.ply` holds the albedo either way.
     #[arg(long)]
     pub no_light: bool,
-    /// Weight of an opacity-entropy term in the field's training (default 0: off; 0.001 is the
-    /// measured choice): it pushes each splat's opacity towards 0 or 1, so that the model's
-    /// front surface is opaque and its rendered depth lies less far behind the object's
-    /// surface. It helped `--sync` runs; the asynchronous default gained nothing from it (see
-    /// the figures in the doc of `FieldConfig::opacity_entropy`).
+    /// Weight of an opacity-entropy term in the field's training (default 0, off; with `--sync`
+    /// 0.001): it pushes each splat's opacity towards 0 or 1, so that the model's front surface
+    /// is opaque and its rendered depth lies less far behind the object's surface. It raised
+    /// the ADD of `--sync` runs on both synthetic suites; the asynchronous default gained
+    /// nothing from it (see the figures in the doc of `FieldConfig::opacity_entropy`).
     #[arg(long, value_name = "W", value_parser = parse_weight)]
     pub opacity_entropy: Option<f64>,
 }
@@ -303,9 +303,11 @@ impl FieldArgs {
                 } else {
                     FieldConfig::default().lr_light
                 },
-                opacity_entropy: self
-                    .opacity_entropy
-                    .unwrap_or(FieldConfig::default().opacity_entropy),
+                opacity_entropy: self.opacity_entropy.unwrap_or(if self.sync {
+                    SYNC_OPACITY_ENTROPY
+                } else {
+                    FieldConfig::default().opacity_entropy
+                }),
                 ..FieldConfig::default()
             },
             worker: WorkerConfig {
@@ -1690,5 +1692,18 @@ mod tests {
             d.config.opacity_entropy,
             FieldConfig::default().opacity_entropy
         );
+        // `--sync` takes the synchronous mode's weight unless the flag gives one.
+        let sync = FieldArgs {
+            sync: true,
+            ..FieldArgs::default()
+        };
+        let s = sync.options().expect("the field is on");
+        assert_eq!(s.config.opacity_entropy, SYNC_OPACITY_ENTROPY);
+        assert_ne!(SYNC_OPACITY_ENTROPY, FieldConfig::default().opacity_entropy);
+        let off = FieldArgs {
+            opacity_entropy: Some(0.0),
+            ..sync
+        };
+        assert_eq!(off.options().expect("on").config.opacity_entropy, 0.0);
     }
 }
