@@ -166,6 +166,16 @@
 //! (default 95.71), but mustard0 lost (ADD 91.79 -> 91.17, refined keyframes 5.46 -> 8.41 mm,
 //! Chamfer distance 0.392 -> 0.433 cm): on real depth the field's translations are the better
 //! ones.
+//!
+//! Not built up round by round (2026-12-25, sixth session): one round over all 39 keyframes
+//! from exact poses (`--mm 0 --deg 0 --frames 0,8,...,296,298 --total 300 --seeds 1 --bias`, no
+//! `--batch`) ends 2.42 mm / 0.27 deg off (z -2.19, xy 0.95; model +1.86 / +1.40 mm behind), more
+//! than rounds of five (`--batch 5`: 2.14 mm): the pull towards the cameras is where the joint
+//! optimization settles, not drift along the chain of rounds. With `--batch 5 --entropy 0.001`
+//! 1.67 mm (z -1.24, xy 1.00; model +1.05 / +0.87); a stronger distortion term as well,
+//! `--dist 30` / `--dist 60`, brings the model to +0.40 / +0.18 mm (median +0.19 / -0.03) but
+//! the views end 2.06 / 2.03 mm off (z -0.89 / -0.59, xy 1.71 / 1.76, 0.59 / 0.67 deg): the
+//! offset goes, the slide along the faces grows.
 
 use rand::{Rng, SeedableRng};
 use sixdope_geom::{Se3, Vec3, so3};

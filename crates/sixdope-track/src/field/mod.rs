@@ -135,6 +135,12 @@ pub struct FieldConfig {
     /// deg, lower for every perturbation, with translation unchanged (3.17 / 3.15 mm), for 1.3x
     /// the round time (5.3 -> 6.8 s there). Exact poses drift a little more (0.71 -> 0.89 mm,
     /// 0.30 -> 0.35 deg after a round).
+    ///
+    /// Shorter rounds, so that more of them land beside the tracker, did not help (2026-12-25,
+    /// every round at 120 steps, a temporary switch): `sixdope bench bench/synthetic.toml` mean
+    /// ADD 95.70 (box 98.01, builtin can 93.46, cracker box 94.64, tomato-soup can 96.69; 3-15
+    /// refined poses reached the tracker, against 3 at 300 steps) and 95.56 with
+    /// `--opacity-entropy 0.001`, against 95.78 at 300 (`--no-field` 95.59).
     pub iterations: usize,
     /// Joint steps of the last round of a run ([`ObjectField::run_final_round`]) when the field
     /// already has a round behind it.
