@@ -94,7 +94,12 @@ pub struct FieldConfig {
     /// default: asynchronous, the slower rounds land nothing that moves the synthetic suite
     /// (mean ADD 95.59, the same as `--no-field`, against 95.78; 37.5 ms per frame against
     /// 37.7, `--no-field` 33.8), and mustard0 (`bench/shared.toml --only mustard0`) falls to
-    /// 94.19 against 94.47.
+    /// 94.19 against 94.47. With the opacity-entropy term as well (the `--sync` default,
+    /// [`SYNC_OPACITY_ENTROPY`]; a later session of the same day, the same switch):
+    /// `bench/synthetic.toml --sync` mean ADD 96.14 (box 98.31, builtin can 94.85, cracker box
+    /// 94.62, tomato-soup can 96.80; Chamfer distance 0.118 cm) in 7.9 min, against 96.14 (97.85
+    /// / 94.49 / 95.40 / 96.82; 0.115 cm) in 4.7 min at these crops; builtin-box-s12 `--sync`
+    /// 98.36 against 98.06. One run each, so the box's gain is the only clear one.
     pub align_crop: usize,
     /// Gauss-Newton after the Adam registration of a new view (kept when it lowers the loss).
     pub align_register: bool,
