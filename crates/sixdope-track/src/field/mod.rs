@@ -94,12 +94,13 @@ pub struct FieldConfig {
     /// default: asynchronous, the slower rounds land nothing that moves the synthetic suite
     /// (mean ADD 95.59, the same as `--no-field`, against 95.78; 37.5 ms per frame against
     /// 37.7, `--no-field` 33.8), and mustard0 (`bench/shared.toml --only mustard0`) falls to
-    /// 94.19 against 94.47. With the opacity-entropy term as well (the `--sync` default,
-    /// [`SYNC_OPACITY_ENTROPY`]; a later session of the same day, the same switch):
+    /// 94.19 against 94.47. With the opacity-entropy term as well (a later session of the same
+    /// day, the same switch):
     /// `bench/synthetic.toml --sync` mean ADD 96.14 (box 98.31, builtin can 94.85, cracker box
     /// 94.62, tomato-soup can 96.80; Chamfer distance 0.118 cm) in 7.9 min, against 96.14 (97.85
     /// / 94.49 / 95.40 / 96.82; 0.115 cm) in 4.7 min at these crops; builtin-box-s12 `--sync`
-    /// 98.36 against 98.06. One run each, so the box's gain is the only clear one.
+    /// 98.36 against 98.06; the whole `bench/synthetic-seeds.toml --sync` 92.79 against 92.48.
+    /// These crops are the synchronous mode's ([`Self::synchronous`]).
     pub align_crop: usize,
     /// Gauss-Newton after the Adam registration of a new view (kept when it lowers the loss).
     pub align_register: bool,
@@ -334,8 +335,8 @@ pub struct FieldConfig {
     ///
     /// Off by default ([`Self::default`]): it helps the synchronous mode and the field's own
     /// accuracy, but in the default asynchronous mode, where a 300-frame sequence lands one
-    /// round, it gains nothing and costs the builtin can 0.6. The synchronous mode of the
-    /// `sixdope` program uses [`SYNC_OPACITY_ENTROPY`]. Back-face culling of the splats as
+    /// round, it gains nothing and costs the builtin can 0.6. The synchronous mode uses 1e-3
+    /// ([`Self::synchronous`]). Back-face culling of the splats as
     /// well (a temporary switch in the rasterizer's projection, not kept): `field_floor` 1.60
     /// mm (1.75 with culling alone), box-s12 98.13, but `bench/synthetic.toml --sync` 95.79 and
     /// mustard0 94.13 / 94.15 in two runs.
@@ -495,6 +496,40 @@ impl Default for FieldConfig {
             max_pose_change_translation: 0.05,
             max_pose_change_rotation: 0.35,
             seed: 7,
+        }
+    }
+}
+
+impl FieldConfig {
+    /// The settings of the synchronous mode (`sixdope track|bench|demo --sync`, the paper's
+    /// mode, where the tracker waits for every round): [`Self::default`] with the opacity-entropy
+    /// term on ([`Self::opacity_entropy`] 1e-3) and finer crops ([`Self::max_crop`] 160,
+    /// [`Self::align_crop`] 320). Waiting, the tracker loses no frames to a slower round, so the
+    /// rounds may spend the time the asynchronous default cannot (there, slower rounds land
+    /// nothing on a 300-frame sequence; see [`Self::align_crop`]).
+    ///
+    /// Measured on 2026-12-25 (2 vCPUs, one run each; `D=$(realpath ../shared/data)`,
+    /// `SIXDOPE_DATA=$D sixdope bench SUITE --sync --no-report --quiet`), mean ADD AUC and
+    /// Chamfer distance against the default settings in `--sync` and against `--no-field`:
+    /// - `bench/synthetic-seeds.toml` (16 sequences): 92.79, 0.113 cm (the entropy alone 92.48,
+    ///   0.138 cm; neither 91.91, 0.182 cm; `--no-field` 92.90). Against the entropy alone 12 of
+    ///   the 16 rose, every box seed by 0.3-0.6 (97.90-98.36 against 97.48-98.02, `--no-field`
+    ///   98.23-98.96); the tomato-soup can's s11, lost and re-localized in every mode, fell to
+    ///   75.95 (82.73; `--no-field` 80.63), its s12 rose to 92.59 (84.48; 90.25);
+    /// - `bench/synthetic.toml`: 96.14 (box 98.31, builtin can 94.85, cracker box 94.62,
+    ///   tomato-soup can 96.80; 0.118 cm) in 7.9 min, the entropy alone also 96.14 (97.85 / 94.49
+    ///   / 95.40 / 96.82; 0.115 cm) in 4.7 min, neither 95.96 (0.158 cm), `--no-field` 95.59
+    ///   (97.99 / 93.03 / 94.51 / 96.82).
+    ///
+    /// Peak memory rises with the crops' targets (`bench/synthetic-seeds.toml --sync`, the box
+    /// and the cracker box: 495-707 MiB against 370-497), still bounded by the keyframe pool
+    /// and the splat cap.
+    pub fn synchronous() -> Self {
+        Self {
+            opacity_entropy: 1e-3,
+            max_crop: 160,
+            align_crop: 320,
+            ..Self::default()
         }
     }
 }
@@ -865,13 +900,6 @@ impl ObjectField {
         export_ply(&self.model)
     }
 }
-
-/// Weight of the opacity-entropy term ([`FieldConfig::opacity_entropy`]) in the synchronous
-/// mode (`sixdope track|bench|demo --sync` unless `--opacity-entropy` is given): in both
-/// synthetic suites' `--sync` runs it raised the mean ADD and lowered the Chamfer distance
-/// (`bench/synthetic.toml` 95.96 -> 96.14, 0.158 -> 0.117 cm; `bench/synthetic-seeds.toml`
-/// 91.91 -> 92.48, 0.182 -> 0.138 cm), while the asynchronous default gained nothing from it.
-pub const SYNC_OPACITY_ENTROPY: f64 = 1e-3;
 
 /// Rendered opacity below which a ray holds (almost) no splat: where a fusion of the field's
 /// renders may carve free space.

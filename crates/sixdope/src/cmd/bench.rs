@@ -975,11 +975,18 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         } else {
             "asynchronous"
         };
-        // The opacity-entropy weight changes with the mode (`SYNC_OPACITY_ENTROPY`): say it.
-        match args.field.options().map(|o| o.config.opacity_entropy) {
-            Some(w) if w > 0.0 => format!("{base}, opacity entropy {w}"),
-            _ => base.to_string(),
+        // The settings that change with the mode (`FieldConfig::synchronous`): say them.
+        let mut mode = base.to_string();
+        if let Some(c) = args.field.options().map(|o| o.config) {
+            let d = sixdope_track::field::FieldConfig::default();
+            if c.opacity_entropy > 0.0 {
+                mode += &format!(", opacity entropy {}", c.opacity_entropy);
+            }
+            if (c.max_crop, c.align_crop) != (d.max_crop, d.align_crop) {
+                mode += &format!(", crops {} / {} px", c.max_crop, c.align_crop);
+            }
         }
+        mode
     };
     let repeat = args.repeat.max(1);
     let total = entries.len() * configs.len() * repeat as usize;

@@ -35,7 +35,7 @@ use std::time::Instant;
 use anyhow::Context;
 use sixdope_geom::{Image, ObjectInCamera, Vec3};
 use sixdope_io::sequence::{Format, OpenOptions, Sequence, open_sequence};
-use sixdope_track::field::{FieldConfig, SYNC_OPACITY_ENTROPY, WorkerConfig};
+use sixdope_track::field::{FieldConfig, WorkerConfig};
 use sixdope_track::mask::{
     BoxMaskConfig, ConstantVelocity, PropagationConfig, mask_from_box, propagate_mask,
 };
@@ -224,7 +224,8 @@ pub struct FieldArgs {
     #[arg(long)]
     pub no_field: bool,
     /// Synchronous field (the paper's mode): the tracker waits for a round after every batch of
-    /// new keyframes.
+    /// new keyframes. Its rounds use finer crops (160 / 320 pixels) and the opacity-entropy
+    /// term, which raised its ADD on the synthetic suites for about 1.7x the wall time.
     #[arg(long)]
     pub sync: bool,
     /// Ablation: train the field on every keyframe instead of the dynamic selection.
@@ -262,7 +263,8 @@ pub struct FieldArgs {
     /// 0.001): it pushes each splat's opacity towards 0 or 1, so that the model's front surface
     /// is opaque and its rendered depth lies less far behind the object's surface. It raised
     /// the ADD of `--sync` runs on both synthetic suites; the asynchronous default gained
-    /// nothing from it (see the figures in the doc of `FieldConfig::opacity_entropy`).
+    /// nothing from it (see the figures in the docs of `FieldConfig::opacity_entropy` and
+    /// `FieldConfig::synchronous`).
     #[arg(long, value_name = "W", value_parser = parse_weight)]
     pub opacity_entropy: Option<f64>,
 }
@@ -293,22 +295,20 @@ impl FieldArgs {
         if self.no_field {
             return None;
         }
+        // `--sync`: the synchronous mode's own settings (entropy, finer crops).
+        let base = if self.sync {
+            FieldConfig::synchronous()
+        } else {
+            FieldConfig::default()
+        };
         Some(FieldOptions {
             config: FieldConfig {
                 keyframe_selection: !self.no_kf_selection,
                 vanilla_pruning: self.vanilla_pruning,
-                sh_degree: self.sh_degree.unwrap_or(FieldConfig::default().sh_degree),
-                lr_light: if self.no_light {
-                    0.0
-                } else {
-                    FieldConfig::default().lr_light
-                },
-                opacity_entropy: self.opacity_entropy.unwrap_or(if self.sync {
-                    SYNC_OPACITY_ENTROPY
-                } else {
-                    FieldConfig::default().opacity_entropy
-                }),
-                ..FieldConfig::default()
+                sh_degree: self.sh_degree.unwrap_or(base.sh_degree),
+                lr_light: if self.no_light { 0.0 } else { base.lr_light },
+                opacity_entropy: self.opacity_entropy.unwrap_or(base.opacity_entropy),
+                ..base
             },
             worker: WorkerConfig {
                 manual: self.sync,
@@ -1692,14 +1692,15 @@ mod tests {
             d.config.opacity_entropy,
             FieldConfig::default().opacity_entropy
         );
-        // `--sync` takes the synchronous mode's weight unless the flag gives one.
+        // `--sync` takes the synchronous mode's settings; the flag still sets the weight.
         let sync = FieldArgs {
             sync: true,
             ..FieldArgs::default()
         };
         let s = sync.options().expect("the field is on");
-        assert_eq!(s.config.opacity_entropy, SYNC_OPACITY_ENTROPY);
-        assert_ne!(SYNC_OPACITY_ENTROPY, FieldConfig::default().opacity_entropy);
+        assert_eq!(s.config, FieldConfig::synchronous());
+        assert_ne!(s.config.opacity_entropy, d.config.opacity_entropy);
+        assert_ne!(s.config.max_crop, d.config.max_crop);
         let off = FieldArgs {
             opacity_entropy: Some(0.0),
             ..sync
