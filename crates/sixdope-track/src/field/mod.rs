@@ -146,7 +146,8 @@ pub struct FieldConfig {
     /// every round at 120 steps, a temporary switch): `sixdope bench bench/synthetic.toml` mean
     /// ADD 95.70 (box 98.01, builtin can 93.46, cracker box 94.64, tomato-soup can 96.69; 3-15
     /// refined poses reached the tracker, against 3 at 300 steps) and 95.56 with
-    /// `--opacity-entropy 0.001`, against 95.78 at 300 (`--no-field` 95.59).
+    /// `--opacity-entropy 0.001`, against 95.77 at 300 (three runs the same day; `--no-field`
+    /// 95.59).
     pub iterations: usize,
     /// Joint steps of the last round of a run ([`ObjectField::run_final_round`]) when the field
     /// already has a round behind it.
